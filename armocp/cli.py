@@ -1,0 +1,63 @@
+"""The ``armocp`` command line.  It holds no physics: it parses arguments and calls the package."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import import_module
+from pathlib import Path
+
+from .errors import ArmocpError
+
+
+def _cmd_info(args) -> int:
+    from .skeleton import Skeleton
+
+    sk = Skeleton.load(args.config)
+    print(sk.describe())
+    return 0
+
+
+def _cmd_figure(args) -> int:
+    from .figures import FIGURES
+
+    module = import_module(f".figures.{FIGURES[args.name]}", __package__)
+    options = {k: v for k, v in (("muscle", args.muscle),) if v is not None}
+    for path in module.draw(Path(args.out), **options):
+        print(path)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .figures import FIGURES
+
+    parser = argparse.ArgumentParser(
+        prog="armocp",
+        description="The virtual arm (Song et al. 2008): skeleton, muscles, proprioceptors.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("info", help="print joints (ranges in deg), bodies, masses and the symbolic backend")
+    p.add_argument("--config", default="va15", help="model configuration: va15 (default) or va6")
+    p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("figure", help="draw a figure family into --out as PNG")
+    p.add_argument("name", choices=sorted(FIGURES), help="which figure family")
+    p.add_argument("--out", default="out", help="output directory (created if missing; default ./out)")
+    p.add_argument("--muscle", help="muscle name, for the 'muscle' figures (default BS)")
+    p.set_defaults(func=_cmd_figure)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ArmocpError as exc:
+        print(f"armocp: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
