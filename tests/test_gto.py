@@ -158,3 +158,11 @@ def test_piecewise_static_option_and_clip():
         gto.LinCragoGTO(static="exp")
     with pytest.raises(ParameterError):
         gto.LinCragoGTO(G3=1.0)
+
+
+def test_figures_are_written(tmp_path):
+    from armocp.figures import gto as fig
+    paths = fig.draw(tmp_path)
+    assert [p.name for p in paths] == ["gto_static.png", "gto_step.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000

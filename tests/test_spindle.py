@@ -522,3 +522,12 @@ def _jac(sp):
 
 _SP = {p: Spindle(p, "song") for p in ("mileusnic2006", "song2008_code")}
 _JAC = {p: _jac(s) for p, s in _SP.items()}
+
+
+def test_figures_are_written(tmp_path):
+    from armocp.figures import spindle as fig
+    paths = fig.draw(tmp_path)
+    assert len(paths) == 3
+    for p in paths:
+        assert p.parent == tmp_path and p.suffix == ".png"
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
