@@ -1,0 +1,83 @@
+"""Skeleton speed: build and load times, and the symbolic ABA against numeric Pinocchio.
+
+    python benchmarks/bench_skeleton.py           # warm load and evaluation times
+    python benchmarks/bench_skeleton.py --cold    # also the cold build (compiles the bridge, ~3 min)
+
+Prints absolute figures and ratios; it asserts nothing about speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def best_of(fn, repeat=5, number=2000):
+    """Best per-call time (s) of ``fn`` over ``repeat`` runs of ``number`` calls."""
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.perf_counter() - t) / number)
+    return best
+
+
+def cold_build() -> float:
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", out, str(root)], check=True
+        )
+        return time.perf_counter() - t
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cold", action="store_true", help="also time a cold build of the wheel (compiles the bridge)")
+    args = parser.parse_args()
+
+    import pinocchio as pin
+
+    import armocp
+    from armocp.skeleton import Skeleton
+
+    if args.cold:
+        print(f"cold build (pip wheel, bridge compile included): {cold_build():.1f} s")
+    t = time.perf_counter()
+    import armocp._native  # noqa: F401  (loads nothing yet)
+
+    Skeleton.load("va15")
+    print(f"first load va15 (library load + symbolic generation): {time.perf_counter() - t:.3f} s")
+    for config in ("va6", "va15"):
+        t = time.perf_counter()
+        sk = armocp.Skeleton.load(config)
+        load = time.perf_counter() - t
+        m = sk.model
+        d = m.createData()
+        rng = np.random.default_rng(0)
+        q, v, tau = rng.uniform(sk.lower, sk.upper), rng.uniform(-1, 1, sk.nq), rng.uniform(-1, 1, sk.nq)
+        t_sx = best_of(lambda: sk.aba(q, v, tau))
+        expanded = sk.aba.expand()  # already an SX graph: expand() returns an equivalent SXFunction
+        t_exp = best_of(lambda: expanded(q, v, tau))
+        batch = 1000
+        mapped = sk.aba.map(batch)
+        Q, V, T = (np.tile(x[:, None], (1, batch)) for x in (q, v, tau))
+        t_map = best_of(lambda: mapped(Q, V, T), repeat=5, number=20) / batch
+        t_pin = best_of(lambda: pin.aba(m, d, q, v, tau))
+        print(f"\n{config}: nq={sk.nq}, warm load {load * 1e3:.1f} ms, backend: {sk.backend}")
+        print(f"  symbolic aba, Function call    {t_sx * 1e6:8.2f} us   ratio to pin.aba {t_sx / t_pin:6.1f}")
+        print(f"  symbolic aba, after expand()   {t_exp * 1e6:8.2f} us   ratio to pin.aba {t_exp / t_pin:6.1f}")
+        print(f"  symbolic aba, in a map of {batch}  {t_map * 1e6:8.2f} us   ratio to pin.aba {t_map / t_pin:6.2f}")
+        print(f"  numeric pin.aba                {t_pin * 1e6:8.2f} us")
+
+
+if __name__ == "__main__":
+    main()
