@@ -79,11 +79,11 @@ DEFAULT_SHARPNESS = 100.0
 #: natural scale of each switched quantity (blend width = scale / sharpness)
 SWITCH_SCALES = {
     "u": 1.0,       # excitation (dimensionless): recruitment step
-    "f": 1.0,       # frequency (f0.5): rise/fall switch, sag switch, f_eff >= 0
+    "f": 1.0,       # frequency (f0.5): rise/fall switch, sag switch
     "V": 0.1,       # velocity (L0/s): FV kink, |V| in yield, clamp at Vmax
     "F": 0.1,       # force (F0): clips F_PE2 <= 0, F_CE >= 0
     "x": 1.0,       # dimensionless: FL cusp, FV coefficient floor
-    "guard": 0.01,  # domain guards (L floor, n_f floor)
+    "guard": 0.01,  # domain guards (L floor, n_f floor) and the clamp f_eff >= 0
 }
 
 _L_FLOOR = 0.05        # L0, domain guard (spec §11)
@@ -381,10 +381,11 @@ class Muscle:
             raise ParameterError(f"muscle {self.name!r}: fractions and units must be dicts "
                                  f"keyed by fibre type, e.g. {{'S': 0.5, 'F': 0.5}}")
         fr, nu = {}, {}
-        for t in set(fractions) | set(units):
+        for t in list(fractions) + list(units):
             if t not in self.fibre_types:
                 raise ParameterError(f"muscle {self.name!r}: unknown fibre type {t!r}; "
                                      f"expected one of {sorted(self.fibre_types)}")
+        for t in sorted(set(fractions) | set(units)):
             f = fractions.get(t, 0.0)
             n = units.get(t, 0)
             try:
@@ -510,7 +511,7 @@ class Muscle:
         ft, sw = self.fibre_types[t], self._sw
         Ls = sw.max(L, _L_FLOOR, "guard")
         nf = sw.max(ft.nf0 + ft.nf1 * (1.0 / Ls - 1.0), _NF_FLOOR, "guard")   # n_f(L), §5.5
-        fpos = sw.relu(feff, "f")                                            # f_eff >= 0, §5.5
+        fpos = sw.relu(feff, "guard")                                        # f_eff >= 0, §5.5
         base = ca.fmax(YS * fpos / (ft.af * nf), _X_FLOOR)
         return 1.0 - ca.exp(-(base ** nf))
 
@@ -618,6 +619,11 @@ class Muscle:
                                  f"({self.nx}, 1) with names {self.x_names}")
         if self.massless:
             if z is None:
+                if any(isinstance(a, ca.SX) for a in (x, u, lmt, dlmt)):
+                    raise ParameterError(
+                        f"muscle {self.name!r} is massless: with SX arguments pass the "
+                        f"algebraic variable z = [Vce] (L0/s) and impose dynamics(...)['alg'] "
+                        f"== 0, or call with MX/numbers to let the Newton rootfinder find Vce")
                 z = self._vsolve()(x, u, lmt, dlmt)
             V = _as_casadi(z)[0]
         else:
