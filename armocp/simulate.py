@@ -1,0 +1,249 @@
+"""Forward simulation of a :class:`~armocp.arm.VirtualArm` with CasADi's integrators.
+
+CVODES (BDF, variable order and step, exact Jacobians from the graph) for the ODE arm;
+IDAS for the massless-fascicle DAE.  Inputs are held constant over each output interval
+(zero-order hold on the output grid), which is how CasADi's integrator controls work.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .errors import ParameterError, SolverError, UnknownNameError
+from .io import atomic_path, write_text_atomic
+
+
+@dataclass
+class SimResult:
+    """A simulation: samples on the output grid, by name.
+
+    ``t`` (s, shape N), ``x`` (N x nx), ``u`` (N x nu; the input held from t[i] to t[i+1]),
+    ``y`` (N x ny).  ``result["elbow.q"]`` gives a signal by name (outputs, states or inputs);
+    ``status`` is ``"ok"`` or ``"failed"`` (then ``message`` says why and the samples up to
+    the failure are kept).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    x_names: list
+    u_names: list
+    y_names: list
+    units: dict
+    settings: dict
+    stats: dict = field(default_factory=dict)
+    status: str = "ok"
+    message: str = ""
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        for names, data in ((self.y_names, self.y), (self.x_names, self.x), (self.u_names, self.u)):
+            if name in names:
+                return data[:, names.index(name)]
+        raise UnknownNameError(f"no signal {name!r}; outputs are e.g. {self.y_names[:8]} ...")
+
+    @property
+    def names(self) -> list:
+        return ["t", *self.y_names, *self.u_names]
+
+    def table(self) -> dict:
+        """Columns by name: time, every output and every input."""
+        cols = {"t": self.t}
+        cols.update({n: self.y[:, i] for i, n in enumerate(self.y_names)})
+        cols.update({n: self.u[:, i] for i, n in enumerate(self.u_names)})
+        return cols
+
+    def save(self, out_dir, stem: str = "simulation") -> list[Path]:
+        """Write ``<stem>.csv`` (one column per signal), ``<stem>.json`` (units, settings,
+        integrator statistics, status) and ``<stem>.npz`` (everything, states included),
+        each atomically."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        cols = self.table()
+        names = list(cols)
+        data = np.column_stack([cols[n] for n in names])
+        csv = out / f"{stem}.csv"
+        with atomic_path(csv) as tmp:
+            np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        meta = {
+            "columns": names, "units": {n: self.units.get(n, "1") for n in names},
+            "settings": self.settings, "stats": self.stats, "status": self.status, "message": self.message,
+        }
+        js = write_text_atomic(out / f"{stem}.json", json.dumps(meta, indent=2, default=float))
+        npz = out / f"{stem}.npz"
+        with atomic_path(npz) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, t=self.t, x=self.x, u=self.u, y=self.y, x_names=self.x_names,
+                         u_names=self.u_names, y_names=self.y_names, meta=json.dumps(meta, default=float))
+        return [csv, js, npz]
+
+
+def _input_function(arm, u):
+    """Normalise the input forms to a function t (s) -> u vector."""
+    if u is None:
+        const = arm.inputs()
+        return lambda t: const
+    if callable(u):
+        def from_callable(t):
+            val = u(t)
+            val = arm.inputs(**val) if isinstance(val, dict) else np.asarray(val, float)
+            return _check_vector(arm, val, f"u({t:g})")
+        return from_callable
+    if isinstance(u, dict):
+        const = arm.inputs(**u)
+        return lambda t: const
+    if isinstance(u, (list, tuple)) and u and isinstance(u[0], tuple):  # [(t_start, u), ...]
+        starts = np.array([float(s) for s, _ in u])
+        if starts[0] > 0 or np.any(np.diff(starts) <= 0):
+            raise ParameterError(f"piecewise-constant inputs need increasing start times from 0 s, got {starts}")
+        values = [arm.inputs(**v) if isinstance(v, dict) else _check_vector(arm, v, f"u at {s} s") for s, v in u]
+        return lambda t: values[int(np.searchsorted(starts, t, side="right")) - 1]
+    const = _check_vector(arm, u, "u")
+    return lambda t: const
+
+
+def _check_vector(arm, value, what):
+    v = np.asarray(value, float).ravel()
+    if v.shape != (arm.nu,):
+        raise ParameterError(f"{what} has {v.size} values; expected {arm.nu} in the order of arm.u_names")
+    if not np.all(np.isfinite(v)):
+        raise ParameterError(f"{what} contains NaN or inf")
+    nm = len(arm.muscles)
+    bad = [(n, x) for n, x in zip(arm.u_names, v) if (n.startswith("alpha") or arm.gamma_form == "song") and not 0 <= x <= 1]
+    if bad:
+        raise ParameterError(f"inputs out of range: {bad[:5]}; expected values in [0, 1]")
+    del nm
+    return v
+
+
+def _integrator(arm, grid, method, rtol, atol, max_steps):
+    dae = {k: v for k, v in arm.dae.items() if k != "p"}
+    dae["u"] = arm.dae["p"]
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
+    return ca.integrator("arm_sim", method, dae, 0.0, list(grid), opts)
+
+
+def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=None, rtol: float = 1e-6,
+             atol: float = 1e-8, method: str | None = None, chunk: float = 0.25, max_steps: int = 100000,
+             progress: bool = False) -> SimResult:
+    """Simulate ``arm`` from ``x0`` for ``t_end`` seconds.
+
+    - ``u``: inputs, held constant over each output interval: ``None`` (all zero), a vector
+      in ``arm.u_names`` order, a dict ``{"alpha": ..., "gamma_stat": ..., "gamma_dyn": ...}``
+      (see :meth:`VirtualArm.inputs`), a list of ``(t_start_s, u)`` pieces, or a function of
+      time t (s) returning either.
+    - ``x0``: initial state (default: ``arm.steady_state`` at the middle of the joint ranges
+      with the inputs at t = 0).
+    - output grid: ``t_grid`` (s, increasing from 0) or every ``dt`` seconds.
+    - ``method``: ``"cvodes"`` (default; BDF) or ``"idas"`` (default for a massless arm).
+    - ``rtol``, ``atol``: integrator tolerances; ``chunk`` (s): the run is integrated in pieces
+      of this length so that a failure keeps the samples before it and ``progress`` can
+      report.
+
+    Raises :class:`~armocp.errors.SolverError` if the integrator fails; its ``result``
+    attribute holds the samples up to the failure.
+    """
+    if not (isinstance(t_end, (int, float)) and math.isfinite(t_end) and t_end > 0):
+        raise ParameterError(f"t_end = {t_end!r} s; expected a positive duration in s")
+    if t_grid is None:
+        n = max(1, int(round(t_end / dt)))
+        t_grid = np.linspace(0.0, t_end, n + 1)
+    t_grid = np.asarray(t_grid, float)
+    if t_grid[0] != 0 or np.any(np.diff(t_grid) <= 0):
+        raise ParameterError("t_grid must start at 0 s and increase")
+    method = method or ("idas" if arm.massless else "cvodes")
+    if arm.massless and method != "idas":
+        raise ParameterError(f"a massless arm is a DAE: use method='idas', not {method!r}")
+    uf = _input_function(arm, u)
+    U = np.array([uf(t) for t in t_grid])  # U[i] acts on [t_i, t_i+1)
+    if x0 is None:
+        mid = 0.5 * (arm.skeleton.lower + arm.skeleton.upper)
+        nm = len(arm.muscles)
+        x0 = arm.steady_state(mid, U[0][:nm], U[0][nm:2 * nm], U[0][2 * nm:])
+    x0 = np.asarray(x0, float).ravel()
+    if x0.shape != (arm.nx,) or not np.all(np.isfinite(x0)):
+        raise ParameterError(f"x0 must be {arm.nx} finite values (arm.x_names), got shape {x0.shape}")
+
+    settings = {"t_end": float(t_end), "n_samples": int(len(t_grid)), "method": method, "rtol": rtol,
+                "atol": atol, "config": arm.config, "muscles": arm.muscles, "joints": arm.joints,
+                "massless": arm.massless}
+    X = np.full((len(t_grid), arm.nx), np.nan)
+    X[0] = x0
+    z = np.zeros(arm.nz)
+    integrators = {}
+    stats = {"n_steps": 0, "n_fevals": 0, "wall_time_s": 0.0}
+    start_wall = time.perf_counter()
+    i = 0
+    status, message = "ok", ""
+    while i < len(t_grid) - 1:
+        j = min(len(t_grid) - 1, int(np.searchsorted(t_grid, t_grid[i] + chunk - 1e-12, side="right")) - 1)
+        j = max(j, i + 1)
+        rel = t_grid[i: j + 1] - t_grid[i]
+        key = tuple(np.round(rel, 12))
+        if key not in integrators:
+            integrators[key] = _integrator(arm, rel, method, rtol, atol, max_steps)
+        integ = integrators[key]
+        args = {"x0": X[i], "u": U[i: j + 1].T}  # one column per output time; column k acts on [t_k, t_k+1)
+        if arm.massless:
+            args["z0"] = z
+        try:
+            res = integ(**args)
+        except RuntimeError as exc:
+            status = "failed"
+            message = (f"integrator {method} failed between t = {t_grid[i]:.4f} s and {t_grid[j]:.4f} s "
+                       f"(state at {t_grid[i]:.4f} s: " + ", ".join(
+                           f"{n}={X[i, k]:.4g}" for k, n in enumerate(arm.x_names[: 2 * arm.nq])) +
+                       f"): {str(exc).strip().splitlines()[-1]}")
+            break
+        xf = np.asarray(res["xf"])
+        X[i + 1: j + 1] = xf[:, 1:].T if xf.shape[1] == j - i + 1 else xf.T
+        if arm.massless:
+            z = np.asarray(res["zf"])[:, -1]
+        st = integ.stats()
+        stats["n_steps"] += int(st.get("nsteps", 0))
+        stats["n_fevals"] += int(st.get("nfevals", 0))
+        i = j
+        if progress:
+            print(f"\rsimulate: t = {t_grid[i]:.2f} / {t_grid[-1]:.2f} s", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    stats["wall_time_s"] = time.perf_counter() - start_wall
+    done = i + 1
+    t, X, U = t_grid[:done], X[:done], U[:done]
+    if arm.massless:
+        # outputs need the algebraic velocity: solve the DAE at each sample with IDAS's last z
+        # (exact at the samples: z is consistent there)
+        Y = _massless_outputs(arm, X, U)
+    else:
+        Y = np.asarray(arm.h.map(done)(X.T, U.T)).T
+    units = {n: arm.unit(n) for n in [*arm.y_names, *arm.x_names]}
+    units.update({n: "1" for n in arm.u_names})
+    units["t"] = "s"
+    result = SimResult(t, X, U, Y, list(arm.x_names), list(arm.u_names), list(arm.y_names), units, settings,
+                       stats, status, message)
+    if status != "ok":
+        err = SolverError(message)
+        err.result = result
+        raise err
+    return result
+
+
+def _massless_outputs(arm, X, U):
+    z = ca.SX.sym("z", arm.nz)
+    x, u = arm.dae["x"], arm.dae["p"]
+    rf = ca.rootfinder("z_at_x", "newton", ca.Function("g", [z, ca.vertcat(x, u)], [arm.dae["alg"]]),
+                       {"abstol": 1e-12})
+    Y = []
+    zk = np.zeros(arm.nz)
+    for xk, uk in zip(X, U):
+        zk = np.asarray(rf(zk, np.r_[xk, uk])).ravel()
+        Y.append(np.asarray(arm.h_dae(xk, zk, uk)).ravel())
+    return np.array(Y)
