@@ -419,11 +419,16 @@ def _errors(k):
     fine = np.linspace(0, 1, 401)
     far = fine[np.min(np.abs(fine[:, None] - ex.thresholds[None, :]), axis=1) >= 0.05]
 
+    us, ls = ca.SX.sym("u"), ca.SX.sym("lce")
+    diff = ca.Function("d", [us, ls], [(ex.static_force(us, ls, 0.3)[0]
+                                        - sm.static_force(us, ls, 0.3)[0]) / ex.F0])
+
     def err(u, L):
-        return abs(float(ex.static_force(u, L * 0.1, 0.3)[0])
-                   - float(sm.static_force(u, L * 0.1, 0.3)[0])) / ex.F0
-    stat_far = max(err(u, L) for u in far[::4] for L in Ls)
-    stat_mean = np.mean([err(u, 1.0) for u in fine])
+        u, L = np.broadcast_arrays(np.asarray(u, float).ravel(), np.asarray(L, float).ravel())
+        return np.abs(np.array(diff.map(u.size)(u, 0.1 * L)).ravel())
+    U, LL = np.meshgrid(far[::4], Ls)
+    stat_far = err(U, LL).max()
+    stat_mean = err(fine, 1.0).mean()
     t = np.linspace(0, 0.6, 61)
     lmt = 0.29 + 0.01 * np.interp(t, [0, 0.2, 0.4, 0.6], [0, 1, 0, 0])
     u = np.where(t < 0.1, 0.05, np.where(t < 0.4, 0.9, 0.3))
@@ -545,3 +550,39 @@ def test_bad_inputs_give_clear_errors():
         m.steady_state(0.5, 10.0)
     with pytest.raises(ParameterError, match=r"state has shape \(3, 1\); expected \(16, 1\)"):
         m.dynamics(np.zeros(3), 0.5, lmt)
+
+
+# ------------------------------------------------------------------------ interface
+@pytest.mark.parametrize("massless", [False, True])
+def test_dynamics_accepts_sx_mx_and_numbers_alike(massless):
+    m = Muscle.load("PC", massless=massless)
+    lmt = 0.95 * m.L0 + m.Lse0
+    x = m.x0(0.4, lmt) * 1.01
+    z = [0.3] if massless else None
+    vals = []
+    for kind in (ca.SX, ca.MX):
+        xs, us, ls = kind.sym("x", m.nx), kind.sym("u"), kind.sym("l")
+        zs = kind.sym("z", 1) if massless else None
+        d = m.dynamics(xs, us, ls, 0.0, z=zs)
+        ins = [xs, us, ls] + ([zs] if massless else [])
+        fn = ca.Function("F", ins, [d["xdot"], d["force"], d["activation"]])
+        vals.append([np.array(v) for v in fn(x, 0.6, lmt, *([z] if massless else []))])
+    d = m.dynamics(x, 0.6, lmt, 0.0, z=z)
+    vals.append([np.array(d[k]) for k in ("xdot", "force", "activation")])
+    for a, b in zip(vals[0], vals[1]):
+        assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
+    for a, b in zip(vals[0], vals[2]):
+        assert a == pytest.approx(b, rel=1e-12, abs=1e-12)
+    assert m.f.n_in() == 4 and m.f.name_in() == ["x", "u", "lmt", "dlmt"]
+    assert len(m.x_names) == m.nx == m.f.size1_in(0)
+    assert "Vce" in m.x_names or m.z_names == ["Vce"]
+
+
+def test_figure_draws_pngs(tmp_path):
+    from armocp.figures.muscle import draw
+
+    paths = draw(tmp_path, muscle="PQ")
+    assert [p.name for p in paths] == ["muscle_PQ_properties.png", "muscle_PQ_dynamics.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 50_000
+    assert not list(tmp_path.glob(".*"))                      # no temporary files left
