@@ -28,6 +28,27 @@ def _cmd_figure(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    from .figures.simulation import draw_result
+    from .problems import run_simulation
+    from .errors import SolverError
+
+    out = Path(args.out)
+    try:
+        arm, result, problem = run_simulation(args.problem, progress=not args.quiet)
+    except SolverError as exc:
+        partial = getattr(exc, "result", None)
+        if partial is not None:  # keep what was done
+            for path in partial.save(out, stem="simulation_partial"):
+                print(path)
+        raise
+    for path in result.save(out):
+        print(path)
+    for path in draw_result(result, arm.muscles, out, title=problem["title"]):
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .figures import FIGURES
 
@@ -40,6 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="print joints (ranges in deg), bodies, masses and the symbolic backend")
     p.add_argument("--config", default="va15", help="model configuration: va15 (default) or va6")
     p.set_defaults(func=_cmd_info)
+
+    p = sub.add_parser("simulate", help="run a simulation problem file and write data and a Fig. 7-style figure")
+    p.add_argument("problem", help="problem file (TOML), e.g. problems/fig7.toml")
+    p.add_argument("--out", default="out", help="output directory (created if missing; default ./out)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("figure", help="draw a figure family into --out as PNG")
     p.add_argument("name", choices=sorted(FIGURES), help="which figure family")

@@ -174,7 +174,7 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
 
     settings = {"t_end": float(t_end), "n_samples": int(len(t_grid)), "method": method, "rtol": rtol,
                 "atol": atol, "config": arm.config, "muscles": arm.muscles, "joints": arm.joints,
-                "massless": arm.massless}
+                "massless": arm.massless, "Lce0": {m: arm.muscle[m].L0 for m in arm.muscles}}
     X = np.full((len(t_grid), arm.nx), np.nan)
     X[0] = x0
     z = np.zeros(arm.nz)
