@@ -35,8 +35,9 @@ name                  unit      meaning (equation)
 
 The massless variant (spec §8B) drops ``Vce`` from the state and makes it the algebraic
 variable ``z = [Vce]`` (L0/s) of a semi-explicit index-1 DAE with residual
-``alg = F_SE - F_CE`` (in F0); :attr:`Muscle.f` then solves that residual with a CasADi Newton
-rootfinder so that ``f(x, u, lmt, dlmt)`` is an ODE again.
+``alg = F_SE - F_CE`` (in F0; :attr:`Muscle.f_dae`, for IDAS or collocation).
+:attr:`Muscle.f` instead solves that residual inside with a CasADi Newton rootfinder, so that
+``f(x, u, lmt, dlmt)`` is an ODE again (the "implicit rootfinder" route of spec §8B).
 
 Smooth mode
 -----------
@@ -578,7 +579,8 @@ class Muscle:
             afs.append(af)
             active = active + un.pcsa * af * (fl[un.type] * fv[un.type] + fpe2)       # §6
             act_sum = act_sum + un.pcsa * af
-        fce = sw.relu(self.fpe1(Ls, V) + active, "F")                       # F_CE >= 0, §6
+        fce_raw = self.fpe1(Ls, V) + active
+        fce = sw.relu(fce_raw, "F")                                        # F_CE >= 0, §6
         LT = (lmt - self.L0 * L) / self.Lse0                               # path geometry, §2
         fse = self.fse(LT)                                                 # §3
         out = {
@@ -586,7 +588,11 @@ class Muscle:
             "f_env": fenv, "activation": act_sum,
         }
         if self.massless:
-            out["alg"] = fse - fce                                         # g(L, V) = 0, §8B
+            # g(L, V) = F_SE - F_CE = 0 (spec §8B).  The clip F_CE >= 0 is left out of the
+            # residual: F_SE > 0 strictly (softplus), so at any root F_CE = F_SE > 0 and the
+            # clip is inactive; the roots are exactly those of the clipped form, and the
+            # residual keeps slope <= -eta < 0 in V everywhere (unique root, safe Newton).
+            out["alg"] = fse - fce_raw
         else:
             # dV/dt = F0 (F_SE - F_CE) / (m_eff L0), L0/s^2   [spec §8A; VM4src]
             xdot[1] = self.F0 * (fse - fce) / (self.m_eff * self.L0)
@@ -600,7 +606,7 @@ class Muscle:
         excitation (dimensionless, [0, 1]), ``lmt`` musculotendon length in **m**, ``dlmt``
         its rate in **m/s** (unused by VM, kept for the arm's interface), and for the massless
         variant ``z = [Vce]`` in **L0/s** (if omitted, Vce is found by a Newton rootfinder on
-        the residual; that needs MX or numeric arguments).  Works on SX, MX and numbers.
+        the residual).  Works on SX, MX and numbers.
 
         Returns a dict: ``xdot``; ``force`` tendon force (N); ``force_norm`` (F0);
         ``F_ce`` fascicle (CE + PE) force (N); ``activation`` = sum_j PCSA_j*Af_j, the
@@ -619,11 +625,6 @@ class Muscle:
                                  f"({self.nx}, 1) with names {self.x_names}")
         if self.massless:
             if z is None:
-                if any(isinstance(a, ca.SX) for a in (x, u, lmt, dlmt)):
-                    raise ParameterError(
-                        f"muscle {self.name!r} is massless: with SX arguments pass the "
-                        f"algebraic variable z = [Vce] (L0/s) and impose dynamics(...)['alg'] "
-                        f"== 0, or call with MX/numbers to let the Newton rootfinder find Vce")
                 z = self._vsolve()(x, u, lmt, dlmt)
             V = _as_casadi(z)[0]
         else:
@@ -680,12 +681,16 @@ class Muscle:
         return self._fn["h_dae"]
 
     def _vsolve(self) -> ca.Function:
-        """Massless: Newton rootfinder (x, u, lmt, dlmt) -> Vce (L0/s) solving alg = 0 (§8B)."""
+        """Massless: Newton rootfinder (x, u, lmt, dlmt) -> Vce (L0/s) solving alg = 0 (§8B).
+        An MX Function around CasADi's fast_newton; callable on SX, MX and numbers."""
         if "vsolve" not in self._fn:
             x, u, lmt, dlmt, z = self._symbols()
             g = self._graph(x, u, lmt, dlmt, z[0])
             res = ca.Function("res", [z, ca.vertcat(x, u, lmt, dlmt)], [g["alg"]])
-            rf = ca.rootfinder(f"{self.name}_vsolve_rf", "newton", res,
+            # fast_newton: plain Newton steps; the residual is strictly monotone in V
+            # (slope <= -eta) and piecewise concave/convex, so it converges from V = 0.
+            # (CasADi's "newton" plugin refuses the start V = 0 exactly, at the FV kink.)
+            rf = ca.rootfinder(f"{self.name}_vsolve_rf", "fast_newton", res,
                                {"abstol": 1e-12, "max_iter": 100, "error_on_fail": True})
             xm, um, lm, dm, _ = self._symbols(ca.MX)
             v = rf(ca.MX.zeros(1), ca.vertcat(xm, um, lm, dm))
@@ -694,11 +699,12 @@ class Muscle:
 
     @property
     def f(self) -> ca.Function:
-        """``(x, u, lmt, dlmt) -> xdot``.  Mass model: an SX Function.  Massless: MX, with
-        Vce found by the Newton rootfinder (use :attr:`f_dae` for collocation/IDAS)."""
+        """``(x, u, lmt, dlmt) -> xdot`` (SX Function).  Massless: Vce is found inside by a
+        Newton rootfinder (a call node; AD through it uses the implicit-function theorem).
+        For collocation or IDAS prefer :attr:`f_dae` with Vce as algebraic variable."""
         if "f" not in self._fn:
             if self.massless:
-                x, u, lmt, dlmt, _ = self._symbols(ca.MX)
+                x, u, lmt, dlmt, _ = self._symbols()
                 v = self._vsolve()(x, u, lmt, dlmt)
                 xdot, _ = self.f_dae(x, v, u, lmt, dlmt)
                 self._fn["f"] = ca.Function(f"{self.name}_f", [x, u, lmt, dlmt], [xdot],
@@ -714,8 +720,7 @@ class Muscle:
     def h(self) -> ca.Function:
         """``(x, u, lmt, dlmt) -> force (N), activation, Lce (m), Vce (m/s), F_ce (N), ...``."""
         if "h" not in self._fn:
-            kind = ca.MX if self.massless else ca.SX
-            x, u, lmt, dlmt, _ = self._symbols(kind)
+            x, u, lmt, dlmt, _ = self._symbols()
             z = self._vsolve()(x, u, lmt, dlmt) if self.massless else ca.SX(0, 1)
             outs = self.h_dae(x, z, u, lmt, dlmt)
             self._fn["h"] = ca.Function(f"{self.name}_h", [x, u, lmt, dlmt], list(outs),

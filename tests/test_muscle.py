@@ -375,6 +375,43 @@ def test_massless_rootfinder_f_matches_dae_residual():
     assert abs(float(alg)) < 1e-10
     assert np.array(mm.f(x, 0.7, lmt, 0.0)).ravel() == pytest.approx(
         np.array(mm.f_dae(x, v, 0.7, lmt, 0.0)[0]).ravel())
+    # AD through the rootfinder = implicit-function theorem on the DAE: f_x - f_z g_z^-1 g_x
+    xs, zs = ca.SX.sym("x", mm.nx), ca.SX.sym("z", 1)
+    xdot, alg = mm.f_dae(xs, zs, 0.7, lmt, 0.0)
+    parts = ca.Function("p", [xs, zs], [ca.jacobian(xdot, xs), ca.jacobian(xdot, zs),
+                                        ca.jacobian(alg, xs), ca.jacobian(alg, zs)])
+    fx, fz, gx, gz = (np.array(a) for a in parts(x, v))
+    A_ift = fx - fz @ np.linalg.solve(gz, gx)
+    A_ad = np.array(ca.Function("J", [xs], [ca.jacobian(mm.f(xs, 0.7, lmt, 0.0), xs)])(x))
+    assert A_ad == pytest.approx(A_ift, rel=1e-8, abs=1e-8)
+    # Newton from V = 0 finds the root over random states, exact and smooth (fast_newton)
+    rng = np.random.default_rng(1)
+    for smooth in (None, True):
+        ms = Muscle.load("Tlh", massless=True, smooth=smooth)
+        for _ in range(100):
+            xr = np.array([rng.uniform(0.4, 1.7)] + [
+                rng.uniform(0.65, 1) if n.endswith(".Y") else rng.uniform(0.96, 1.76)
+                if n.endswith(".sag") else rng.uniform(0, 2) for n in ms.x_names[1:]])
+            ur, lr = rng.uniform(), xr[0] * ms.L0 + rng.uniform(0.9, 1.05) * ms.Lse0
+            vr = float(ms.dynamics(xr, ur, lr)["z"])
+            assert abs(float(ms.f_dae(xr, vr, ur, lr, 0.0)[1])) < 1e-10
+
+
+def test_behaviour_plausible_against_spec_reimplementation():
+    """spec §12 behavioural check (an independent re-implementation of the spec, *not* VM
+    output; the spec says plausibility only): test muscle at Lmt = 29.14 cm.  Tolerance 5 %
+    (the spec prints 2-3 digits and its run's settling time is not stated)."""
+    m = spec_test_muscle()
+    for u, ref in ((0.1, 0.019), (0.3, 0.078), (0.6, 0.298), (1.0, 0.872)):
+        assert m.steady_state(u, 0.2914)["force"] / m.F0 == pytest.approx(ref, rel=0.05)
+    assert m.steady_state(1.0, 0.2914)["Lce_norm"] == pytest.approx(0.923, abs=5e-4)
+    t = np.linspace(0, 1.5, 1501)
+    r = m.simulate(t, np.where(t < 1.0, 1.0, 0.0), 0.2914, x0=m.x0(0.0, 0.2914))
+    F = r["force"] / m.F0
+    t_half = t[np.argmax(F > 0.5 * m.steady_state(1.0, 0.2914)["force"] / m.F0)]
+    t_fall = t[1000 + np.argmax(F[1000:] < 0.1 * F[1000])] - 1.0
+    assert t_half == pytest.approx(0.118, rel=0.05)
+    assert t_fall == pytest.approx(0.154, rel=0.05)
 
 
 def test_steady_state_force_balance_and_stiffness_ad_vs_fd():
