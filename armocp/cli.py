@@ -68,6 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_cmd_simulate)
 
+    p = sub.add_parser("export", help="generate and compile C code of the arm (f, h, Jacobians, a 1 ms implicit step)")
+    p.add_argument("--config", default="va6", help="model configuration: va6 (default) or va15")
+    p.add_argument("--out", default="out/export", help="output directory (default ./out/export)")
+    p.set_defaults(func=lambda args: import_module(".export", __package__).cli_export(args))
+
     p = sub.add_parser("figure", help="draw a figure family into --out as PNG")
     p.add_argument("name", choices=sorted(FIGURES), help="which figure family")
     p.add_argument("--out", default="out", help="output directory (created if missing; default ./out)")

@@ -124,16 +124,18 @@ def _check_vector(arm, value, what):
     return v
 
 
-def _integrator(arm, grid, method, rtol, atol, max_steps):
+def _integrator(arm, grid, method, rtol, atol, max_steps, ode_function=None):
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
+    if ode_function is not None:  # e.g. compiled C: a Function (x, u) -> ode
+        return ca.integrator("arm_sim", method, ode_function, 0.0, list(grid), opts)
     dae = {k: v for k, v in arm.dae.items() if k != "p"}
     dae["u"] = arm.dae["p"]
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
     return ca.integrator("arm_sim", method, dae, 0.0, list(grid), opts)
 
 
 def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=None, rtol: float = 1e-6,
              atol: float = 1e-8, method: str | None = None, chunk: float = 0.25, max_steps: int = 100000,
-             progress: bool = False) -> SimResult:
+             progress: bool = False, compiled=False) -> SimResult:
     """Simulate ``arm`` from ``x0`` for ``t_end`` seconds.
 
     - ``u``: inputs, held constant over each output interval: ``None`` (all zero), a vector
@@ -147,6 +149,8 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
     - ``rtol``, ``atol``: integrator tolerances; ``chunk`` (s): the run is integrated in pieces
       of this length so that a failure keeps the samples before it and ``progress`` can
       report.
+    - ``compiled``: ``True`` integrates the arm's compiled C code (:func:`armocp.export.compiled_ode`,
+      built once and cached); or a ``casadi.Function`` ``(x, u) -> ode`` to use instead of the graph.
 
     Raises :class:`~armocp.errors.SolverError` if the integrator fails; its ``result``
     attribute holds the samples up to the failure.
@@ -162,6 +166,15 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
     method = method or ("idas" if arm.massless else "cvodes")
     if arm.massless and method != "idas":
         raise ParameterError(f"a massless arm is a DAE: use method='idas', not {method!r}")
+    ode_function = None
+    if compiled is True:
+        from .export import compiled_ode
+
+        ode_function = compiled_ode(arm)
+    elif compiled:
+        ode_function = compiled
+    if ode_function is not None and arm.massless:
+        raise ParameterError("compiled simulation supports the ODE arm (massless=False) only")
     uf = _input_function(arm, u)
     U = np.array([uf(t) for t in t_grid])  # U[i] acts on [t_i, t_i+1)
     if x0 is None:
@@ -174,7 +187,7 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
 
     settings = {"t_end": float(t_end), "n_samples": int(len(t_grid)), "method": method, "rtol": rtol,
                 "atol": atol, "config": arm.config, "muscles": arm.muscles, "joints": arm.joints,
-                "massless": arm.massless, "Lce0": {m: arm.muscle[m].L0 for m in arm.muscles}}
+                "massless": arm.massless, "compiled": ode_function is not None, "Lce0": {m: arm.muscle[m].L0 for m in arm.muscles}}
     X = np.full((len(t_grid), arm.nx), np.nan)
     X[0] = x0
     z = np.zeros(arm.nz)
@@ -189,7 +202,7 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         rel = t_grid[i: j + 1] - t_grid[i]
         key = tuple(np.round(rel, 12))
         if key not in integrators:
-            integrators[key] = _integrator(arm, rel, method, rtol, atol, max_steps)
+            integrators[key] = _integrator(arm, rel, method, rtol, atol, max_steps, ode_function)
         integ = integrators[key]
         args = {"x0": X[i], "u": U[i: j + 1].T}  # one column per output time; column k acts on [t_k, t_k+1)
         if arm.massless:
