@@ -517,7 +517,8 @@ class Muscle:
         return 1.0 - ca.exp(-(base ** nf))
 
     def f_env(self, u):
-        """Firing-rate envelope (f0.5) of every unit for excitation u; a column vector.
+        """Firing-rate envelope (f0.5) of every unit for excitation u (dimensionless, [0, 1]);
+        a column vector in unit order (``self.units``, slow first).
         spec §7A step 3 (VM Natural Discrete)."""
         sw, out = self._sw, []
         for un in self.units:
@@ -529,12 +530,14 @@ class Muscle:
         return ca.vertcat(*out)
 
     def sag_target(self, t: str, feff):
-        """Sag target a_S: aS1 below f_eff = 0.1, aS2 above.  spec §5.4 (BL2000)."""
+        """Sag target a_S (dimensionless) for f_eff in f0.5: aS1 below f_eff = 0.1, aS2 at and
+        above.  spec §5.4 (BL2000)."""
         ft = self.fibre_types[t]
         return ft.aS1 + (ft.aS2 - ft.aS1) * self._sw.step(feff - _SAG_SWITCH, "f")
 
     def yield_target(self, t: str, V):
-        """Yield target 1 - cY*(1 - exp(-|V|/VY)).  spec §5.3 (BL2000)."""
+        """Yield target 1 - cY*(1 - exp(-|V|/VY)) (dimensionless) for V in L0/s.
+        spec §5.3 (BL2000)."""
         ft = self.fibre_types[t]
         return 1.0 - ft.cY * (1.0 - ca.exp(-self._sw.abs(V, "V") / ft.VY))
 
@@ -840,7 +843,8 @@ class Muscle:
         return out
 
     def x0(self, u: float, lmt: float) -> np.ndarray:
-        """Initial state: :meth:`steady_state` ``(u, lmt)["x"]``."""
+        """Initial state for excitation u (dimensionless) and Lmt in **m**:
+        :meth:`steady_state` ``(u, lmt)["x"]``."""
         return self.steady_state(u, lmt)["x"]
 
     # ------------------------------------------------------------------ simulation helper

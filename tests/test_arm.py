@@ -1,0 +1,240 @@
+"""The integrated virtual arm and its forward simulation (issue: the Fig. 7 experiment).
+
+References: numeric Pinocchio and finite differences of Lmt for the torque wiring; the
+paper's claims (Fig. 6 operating range, Fig. 7 settling) for behaviour; physics (a passive
+arm cannot gain energy) for the assembly.
+"""
+
+import json
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.integrate import quad
+
+from armocp import gto
+from armocp.arm import CONFIGS, VirtualArm
+from armocp.errors import ModelFileError, ParameterError, SolverError, UnknownNameError
+from armocp.problems import run_simulation
+from armocp.simulate import simulate
+
+DEG = math.pi / 180
+# physiological ranges used below (documented in the README): spindle afferents fire at
+# most a few hundred pulses/s (spec proprioceptors §1.9: Ia up to ~335 pps in the fastest
+# Mileusnic ramp); Ib at most the GTO relation at F = F0.
+MAX_SPINDLE_RATE = 500.0
+
+
+@pytest.fixture(scope="module")
+def va6():
+    return VirtualArm("va6")
+
+
+def test_names_and_layout(va6):
+    assert va6.muscles == ["DP", "PC", "BS", "Tlt", "Bsh", "Tlh"]
+    assert len(set(va6.x_names)) == va6.nx
+    for j in ("shoulder", "elbow"):
+        for s in ("q", "qdot", "qddot"):
+            assert f"{j}.{s}" in va6.y_names
+    for m in va6.muscles:
+        for s in ("u", "activation", "F", "Lmt", "Lce", "Vce", "Ia", "II", "Ib"):
+            assert f"{m}.{s}" in va6.y_names
+        for k in ("alpha", "gamma_stat", "gamma_dyn"):
+            assert f"{k}.{m}" in va6.u_names
+    assert {"hand.x", "hand.y", "hand.z"} <= set(va6.y_names)
+
+
+def test_steady_state_is_settled_and_torques_are_wired_right(va6):
+    """At a steady state the muscle and spindle derivatives vanish, and the joint
+    acceleration is numeric Pinocchio's ABA of tau = R^T F with R from finite differences."""
+    q = np.array([50 * DEG, 70 * DEG])
+    alpha = [0.2, 0.3, 0.4, 0.25, 0.35, 0.3]
+    x = va6.steady_state(q, alpha, 0.3, 0.3)
+    u = va6.inputs(alpha, 0.3, 0.3)
+    xdot = np.asarray(va6.f(x, u)).ravel()
+    assert np.max(np.abs(xdot[2 * va6.nq:])) < 1e-7
+    y = va6.outputs(x, u)
+    F = np.array([y[f"{m}.F"] for m in va6.muscles])
+    h = 1e-6
+    R = np.column_stack([-(va6.lmt(q + h * e) - va6.lmt(q - h * e)) / (2 * h) for e in np.eye(2)])
+    from armocp.arm import limit_torque
+
+    sk = va6.skeleton
+    tau = R.T @ F + np.asarray(limit_torque(q, sk.lower, sk.upper)).ravel()
+    qdd_ref = pin.aba(sk.model, sk.model.createData(), q, np.zeros(2), tau)
+    assert xdot[2:4] == pytest.approx(qdd_ref, rel=1e-6, abs=1e-6)
+
+
+def _physiological(arm, res):
+    for m in arm.muscles:
+        mus = arm.muscle[m]
+        F = res[f"{m}.F"]
+        assert np.all(F <= mus.F0) and np.all(F >= 0), m
+        for s in ("Ia", "II"):
+            assert np.all((res[f"{m}.{s}"] >= 0) & (res[f"{m}.{s}"] <= MAX_SPINDLE_RATE)), (m, s)
+        assert np.all((res[f"{m}.Ib"] >= 0) & (res[f"{m}.Ib"] <= gto.ib(1.0) + 1e-9)), m
+
+
+def test_fig7_oscillates_then_settles_within_physiological_ranges(tmp_path):
+    arm, res, problem = run_simulation("fig7.toml")
+    assert res.t[-1] == pytest.approx(2.0)
+    late = res.t >= 1.5
+    for j in arm.joints:
+        qd = res[f"{j}.qdot"]
+        assert np.max(np.abs(qd[late])) < 1 * DEG, j  # settled: below 1 deg/s from 1.5 s
+    # an initial oscillation: the elbow velocity changes sign before settling
+    qd = res["elbow.qdot"][res.t < 1.5]
+    big = qd[np.abs(qd) > 2 * DEG]
+    assert np.any(np.diff(np.sign(big)) != 0)
+    _physiological(arm, res)
+    for m in arm.muscles:
+        lce = res[f"{m}.Lce"] / arm.muscle[m].L0
+        assert 0.45 <= lce.min() and lce.max() <= 1.0, (m, lce.min(), lce.max())
+    files = res.save(tmp_path)
+    header = files[0].read_text().splitlines()[0].split(",")
+    meta = json.loads(files[1].read_text())
+    assert header[0] == "t" and "elbow.q" in header and meta["units"]["BS.F"] == "N"
+    assert meta["status"] == "ok" and np.load(files[2])["x"].shape == (len(res.t), arm.nx)
+
+
+def test_fig6_operating_range_over_the_range_of_motion():
+    """Fig. 6: passive steady-state Lce/Lce0 of every va15 muscle over the range of motion."""
+    arm = VirtualArm("va15")
+    sk = arm.skeleton
+    grid = [np.linspace(lo, hi, 7) for lo, hi in zip(sk.lower, sk.upper)]
+    lo = {m: np.inf for m in arm.muscles}
+    hi = {m: -np.inf for m in arm.muscles}
+    for q in np.array(np.meshgrid(*grid)).reshape(3, -1).T:
+        for m, lmt in zip(arm.muscles, arm.lmt(q)):
+            L = arm.muscle[m].steady_state(0.0, lmt)["Lce_norm"]
+            lo[m], hi[m] = min(lo[m], L), max(hi[m], L)
+    table = "\n".join(f"  {m:4s} {lo[m]:.3f} .. {hi[m]:.3f}" for m in arm.muscles)
+    print("\npassive Lce/Lce0 over the range of motion:\n" + table)
+    outside = [m for m in arm.muscles if lo[m] < 0.45 or hi[m] > 1.0]
+    assert not outside, f"outside [0.45, 1.0]: {outside}\n{table}"
+
+
+def _energy(arm, res):
+    """Mechanical energy (J) of a passive (alpha = 0) arm along a simulation:
+    skeleton kinetic energy + fascicle-mass kinetic energy + elastic energies of the
+    tendons (SE), the parallel elements (PE1, elastic part) and the joint end stops, each
+    potential by quadrature of its force from a fixed reference length."""
+    sk = arm.skeleton
+    m_, d_ = sk.model, sk.model.createData()
+    from armocp.arm import limit_torque
+
+    E = np.zeros(len(res.t))
+    for k in range(len(res.t)):
+        q = np.array([res[f"{j}.q"][k] for j in arm.joints])
+        v = np.array([res[f"{j}.qdot"][k] for j in arm.joints])
+        E[k] += pin.computeKineticEnergy(m_, d_, q, v)
+        for j, name in enumerate(arm.joints):  # end stops: U = -int tau dq
+            lo, hi = sk.lower[j], sk.upper[j]
+            f = lambda s, j=j: -float(np.asarray(limit_torque(np.full(sk.nq, s), sk.lower, sk.upper)).ravel()[j])
+            E[k] += quad(f, 0.5 * (lo + hi), q[j])[0]
+        for m in arm.muscles:
+            mus = arm.muscle[m]
+            L, V = res[f"{m}.Lce"][k] / mus.L0, res[f"{m}.Vce"][k] / mus.L0
+            LT = (res[f"{m}.Lmt"][k] - mus.L0 * L) / mus.Lse0
+            E[k] += 0.5 * mus.m_eff * (mus.L0 * V) ** 2
+            E[k] += mus.F0 * mus.Lse0 * quad(lambda s: float(mus.fse(s)), 0.5, LT)[0]
+            E[k] += mus.F0 * mus.L0 * quad(lambda s: float(mus.fpe1(s, 0.0)), 0.5, L)[0]
+    return E
+
+
+def test_passive_arm_never_gains_energy(va6):
+    q0 = np.array([40 * DEG, 60 * DEG])
+    x0 = va6.steady_state(q0)  # passive state at q0 ...
+    x0[va6.index("shoulder.qdot")] = 1.0  # ... released with a push (rad/s)
+    x0[va6.index("elbow.qdot")] = -1.5
+    res = simulate(va6, 5.0, va6.inputs(0.0, 0.0, 0.0), x0, dt=0.01, rtol=1e-9, atol=1e-11)
+    E = _energy(va6, res)
+    print(f"\nenergy: start {E[0]:.5f} J, end {E[-1]:.5f} J, largest rise between samples {np.max(np.diff(E)):.2e} J")
+    assert E[-1] < E[0]
+    assert np.max(np.diff(E)) <= 1e-6 * E[0]
+
+
+def test_tolerance_convergence(va6):
+    arm, ref, _ = run_simulation("fig7.toml")
+    x0 = ref.x[0]
+    tight = simulate(va6, 2.0, ref.u[0], x0, rtol=1e-10, atol=1e-12)
+    loose = simulate(va6, 2.0, ref.u[0], x0, rtol=1e-6, atol=1e-8)
+    for j in va6.joints:
+        assert np.max(np.abs(loose[f"{j}.q"] - tight[f"{j}.q"])) < 1e-3
+
+
+def test_va6_equals_va15_with_the_forearm_locked():
+    """The 15-muscle arm with the forearm locked at 0 and the nine extra muscles at alpha = 0
+    differs from va6 only by the extra muscles' (passive) forces: the shared muscles and
+    spindles evolve identically, and the joint accelerations differ by exactly
+    M(q)^-1 R_extra(q)^T F_extra."""
+    va6 = VirtualArm("va6")
+    big = VirtualArm(None, muscles=CONFIGS["va15"]["muscles"], locked={"forearm": 0.0})
+    extra = [m for m in big.muscles if m not in va6.muscles]
+    q = np.array([70 * DEG, 80 * DEG])
+    alpha6 = dict(zip(va6.muscles, [0.3, 0.2, 0.4, 0.3, 0.2, 0.3]))
+    x6 = va6.steady_state(q, alpha6, 0.3, 0.3)
+    x6[va6.index("shoulder.qdot")], x6[va6.index("elbow.qdot")] = 0.4, -0.7
+    xb = big.steady_state(q, alpha6, 0.3, 0.3)
+    for i, n in enumerate(va6.x_names):  # same state for everything shared
+        xb[big.index(n)] = x6[i]
+    u6, ub = va6.inputs(alpha6, 0.3, 0.3), big.inputs(alpha6, 0.3, 0.3)
+    f6, fb = np.asarray(va6.f(x6, u6)).ravel(), np.asarray(big.f(xb, ub)).ravel()
+    for i, n in enumerate(va6.x_names[4:], start=4):
+        assert fb[big.index(n)] == pytest.approx(f6[i], rel=1e-12, abs=1e-12), n
+    yb = big.outputs(xb, ub)
+    F_extra = np.array([yb[f"{m}.F"] for m in extra])
+    R_extra = big.moment_arms(q)[[big.muscles.index(m) for m in extra]]
+    M = np.asarray(va6.skeleton.crba(q))
+    dqdd = np.linalg.solve(M, R_extra.T @ F_extra)
+    assert fb[2:4] - f6[2:4] == pytest.approx(dqdd, rel=1e-9, abs=1e-9)
+
+
+def test_sweep_alpha_gamma_postures_has_no_failures(va6):
+    rng = np.random.default_rng(7)
+    sk = va6.skeleton
+    postures = rng.uniform(sk.lower + 10 * DEG, sk.upper - 10 * DEG, size=(10, 2))
+    failures = []
+    for q in postures:
+        for a in (0.0, 0.5, 1.0):
+            for g in (0.0, 0.5, 1.0):
+                x0 = va6.steady_state(q, a, g, g)
+                try:
+                    res = simulate(va6, 0.3, va6.inputs(a, g, g), x0, dt=0.01)
+                except SolverError as exc:
+                    failures.append((np.degrees(q).round(1), a, g, str(exc)))
+                    continue
+                assert np.all(np.isfinite(res.y)), (q, a, g)
+    assert not failures, failures
+
+
+def test_integrator_failure_keeps_the_samples(va6):
+    x0 = va6.steady_state(np.array([60 * DEG, 80 * DEG]), 0.3, 0.3, 0.3)
+    with pytest.raises(SolverError, match="between t =") as info:
+        simulate(va6, 1.0, va6.inputs(0.3, 0.3, 0.3), x0, max_steps=5, chunk=0.1)
+    assert info.value.result.t[0] == 0.0 and info.value.result.status == "failed"
+
+
+def test_bad_input_is_named(va6, tmp_path):
+    with pytest.raises(UnknownNameError, match="'XX'"):
+        VirtualArm(None, muscles=["BS", "XX"])
+    with pytest.raises(ParameterError, match="alpha out of range"):
+        va6.inputs(alpha=1.5)
+    with pytest.raises(ParameterError, match="NaN"):
+        va6.inputs(alpha=[0.1, np.nan, 0, 0, 0, 0])
+    with pytest.raises(ParameterError, match="expected 6"):
+        va6.inputs(alpha=[0.1, 0.2])
+    with pytest.raises(UnknownNameError, match="'BR'"):
+        va6.inputs(alpha={"BR": 0.2})
+    with pytest.raises(ParameterError, match="expected 153|x0 must be"):
+        simulate(va6, 1.0, None, np.zeros(3))
+    with pytest.raises(ParameterError, match="t_end"):
+        simulate(va6, -1.0)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model]\nconfig = 'va6'\n[initial]\nq_deg = { shoulder = 'x' }\n")
+    with pytest.raises(ModelFileError, match="'shoulder'"):
+        run_simulation(bad)
+    bad.write_text("[model\n")
+    with pytest.raises(ModelFileError, match="malformed TOML"):
+        run_simulation(bad)
