@@ -125,7 +125,9 @@ def _check_vector(arm, value, what):
 
 
 def _integrator(arm, grid, method, rtol, atol, max_steps, ode_function=None):
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps}
+    # csparse (sparse LU): CasADi's default QR produced NaN Newton updates on this stiff
+    # system (CV_REPTD_RHSFUNC_ERR), where LU succeeded and was the fastest measured
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_steps, "linear_solver": "csparse"}
     if ode_function is not None:  # e.g. compiled C: a Function (x, u) -> ode
         return ca.integrator("arm_sim", method, ode_function, 0.0, list(grid), opts)
     dae = {k: v for k, v in arm.dae.items() if k != "p"}
