@@ -49,6 +49,23 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _cmd_posture(args) -> int:
+    from .figures.posture import run_ladder
+
+    for path in run_ladder(args.problem, Path(args.out), progress=not args.quiet):
+        print(path)
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from .figures.posture import run_ladder
+
+    # the paper's Figs 8-9 and the stiffness ellipses, from the shipped ladder problem
+    for path in run_ladder("stiffness_ladder.toml", Path(args.out), progress=not args.quiet):
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .figures import FIGURES
 
@@ -72,6 +89,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default="va6", help="model configuration: va6 (default) or va15")
     p.add_argument("--out", default="out/export", help="output directory (default ./out/export)")
     p.set_defaults(func=lambda args: import_module(".export", __package__).cli_export(args))
+
+    p = sub.add_parser("posture", help="solve a stiffness-ladder problem file (IPOPT), check each pattern by "
+                                       "simulation, write data and Fig. 8/9 and stiffness-ellipse figures")
+    p.add_argument("problem", help="problem file (TOML), e.g. problems/stiffness_ladder.toml")
+    p.add_argument("--out", default="out", help="output directory (created if missing; default ./out)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_posture)
+
+    p = sub.add_parser("reproduce", help="the paper's Fig. 8, Fig. 9 and the ladder's stiffness ellipses "
+                                         "(PNG + data) from the shipped stiffness ladder")
+    p.add_argument("--out", default="out/reproduce", help="output directory (default ./out/reproduce)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("figure", help="draw a figure family into --out as PNG")
     p.add_argument("name", choices=sorted(FIGURES), help="which figure family")
