@@ -1,0 +1,553 @@
+"""C export of a :class:`~armocp.arm.VirtualArm`: generated code, a shared library, ``casadi.external``.
+
+``export_c(arm, out_dir)`` writes, for configuration ``<c>`` (e.g. ``va6``)::
+
+    armocp_<c>.c / armocp_<c>.h   CasADi-generated C (self-contained, needs only libm) and its declarations
+    armocp_<c>_model.h            sizes, the names and units of states, inputs, outputs and residual rows
+                                  in their order, index macros and the step size
+    armocp_<c>_example.h          a settled initial state and constant inputs for the C example
+    libarmocp_<c>.so              the compiled library (cc -O2 -fPIC -shared)
+    armocp_<c>.json               manifest: function names, sizes, versions, compile command and time
+
+The exported functions (C symbol ``armocp_<c>_<name>``; every one is ``casadi.external``-loadable):
+
+    f(x, u) -> xdot              the ODE (units of each state per s)
+    h(x, u) -> y                 the named outputs (``arm.y_names``)
+    dfdx(x, u) -> J_x            d xdot / d x, sparse (CasADi compressed-column form)
+    dfdu(x, u) -> J_u            d xdot / d u, sparse
+    equilibrium(x, u) -> r       static-equilibrium residual: xdot with every joint velocity set
+                                 to zero, without the (then trivial) dq/dt rows; r = 0 exactly when
+                                 the arm can stay at rest at q with its muscles and spindles settled
+    step(x, u) -> x_next         one fixed step of ``STEP_S`` = 1 ms (see below), u held constant
+    steps(x0, U) -> X            ``round(1 s / STEP_S)`` = 1000 such steps in a C loop; U is nu x N
+                                 (column k acts on step k), X[:, k] the state after step k + 1
+    ode(x, u) -> ode             f again, named for ``casadi.integrator``, with ``jac_..._ode`` so that
+                                 CVODES gets its Jacobian from the same library
+
+The integrator step: ROS2, the two-stage Rosenbrock method of Verwer, Spee, Blom & Hundsdorfer
+(1999, SIAM J. Sci. Comput. 20:1456), gamma = 1 + 1/sqrt(2)::
+
+    (I - gamma h J) k1 = f(x_n)
+    (I - gamma h J) k2 = f(x_n + h k1) - 2 k1
+    x_{n+1} = x_n + 3/2 h k1 + 1/2 h k2,       J = df/dx (x_n), exact, by AD
+
+Why this one: the spindles' intrafusal masses give eigenvalues of order -1e5 /s, so an explicit
+step of 1 ms is out; ROS2 is L-stable with the exact Jacobian (the stiff modes are damped, not
+ringing), second order, and linearly implicit: one Jacobian, one sparse factorisation and two
+solves per step, i.e. exactly one Newton iteration per stage with no iteration count to tune
+and no convergence test (a fixed-cost step for real-time use).  Measured on va6 (1 s,
+movements of 0.3 to 1.7 rad, reference CVODES at rtol 1e-10): backward Euler with 1, 2 or 3
+Newton iterations all err by 3.4e-4 rad on the gentle movement (more iterations change the
+result by < 1e-6 rad: the error is the method's first order, not the Newton solve) and by
+up to 6e-2 rad on a fast one, where ROS2 errs by 2.5e-6 and 1.5e-3 rad.  The linear systems
+are solved by a symbolic sparse LU (:class:`SparseLU`, approximate-minimum-degree order, no
+pivoting): written in SX, so the whole step is straight-line C with no run-time decisions,
+and 10x cheaper than CasADi's symbolic sparse QR.  Measured costs are in ``benchmarks/bench_export.py``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import weakref
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from . import __version__
+from .errors import BuildError, ParameterError, UnknownNameError
+
+#: fixed integrator step (s)
+STEP_S = 1e-3
+#: ROS2's gamma (L-stable choice)
+ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+#: the functions export_c can generate, in the order they are written
+FUNCTIONS = ("f", "h", "dfdx", "dfdu", "equilibrium", "step", "steps", "ode")
+#: the example run of the standalone C program (angles: middle of the joint ranges)
+EXAMPLE = {"alpha": 0.1, "gamma_stat": 0.3, "gamma_dyn": 0.3, "t_end": 1.0}
+CFLAGS = ("-O2", "-fPIC", "-shared")
+INSTALL_HINT = "install one, e.g. `apt-get install gcc` (Debian/Ubuntu), or set CC to a C compiler"
+
+
+# ---------------------------------------------------------------------------------- symbolic
+def ros2_step(arm, h: float = STEP_S) -> ca.Function:
+    """One ROS2 step of ``h`` seconds as an SX ``casadi.Function`` ``(x, u) -> x_next`` (module doc)."""
+    _check_ode_arm(arm)
+    if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+        raise ParameterError(f"step h = {h!r} s; expected a positive step in s (e.g. 1e-3)")
+    x, u, ode = arm.dae["x"], arm.dae["p"], arm.dae["ode"]
+    f = ca.Function("f_in_step", [x, u], [ode])
+    J = ca.jacobian(ode, x)
+    lu = SparseLU(ca.SX.eye(arm.nx) - ROS2_GAMMA * h * J)  # one factorisation, two solves
+    k1 = lu.solve(ode)
+    k2 = lu.solve(f(x + h * k1, u) - 2 * k1)
+    return ca.Function("step", [x, u], [x + 1.5 * h * k1 + 0.5 * h * k2], ["x", "u"], ["x_next"], {"cse": True})
+
+
+class SparseLU:
+    """Symbolic sparse LU factorisation of a square SX matrix, without pivoting, in the
+    approximate-minimum-degree order of its pattern (CasADi ``Sparsity.amd``).
+
+    Work and fill follow the sparsity, so the ROS2 step's LU of I - gamma h J costs about
+    1e3 operations for va6 where a sparse Householder QR costs 1.2e4.  No pivoting is safe
+    for this matrix: I - gamma h J has a unit diagonal plus gamma h times the (negative)
+    stiff self-rates, so the pivots only grow; ``tests/test_export.py`` checks the solve
+    against LAPACK's pivoted LU at random states.
+    """
+
+    def __init__(self, A: ca.SX):
+        n = A.shape[0]
+        if A.shape != (n, n):
+            raise ParameterError(f"SparseLU needs a square matrix, got {A.shape}")
+        sp = A.sparsity()
+        perm = list((sp + sp.T).amd())
+        Ap = A[perm, perm]
+        colind, row = Ap.sparsity().colind(), Ap.sparsity().row()
+        nz = Ap.nonzeros()
+        rows = [dict() for _ in range(n)]  # row i: {column: expression}
+        for j in range(n):
+            for k in range(colind[j], colind[j + 1]):
+                rows[row[k]][j] = nz[k]
+        below = [set() for _ in range(n)]  # column k: rows i > k with an entry
+        for i, r in enumerate(rows):
+            for j in r:
+                if i > j:
+                    below[j].add(i)
+        lower = [dict() for _ in range(n)]  # multipliers l_ik
+        for k in range(n):
+            if k not in rows[k]:
+                raise ParameterError(f"SparseLU: structurally zero pivot at {k}; the matrix is singular")
+            piv, urow = rows[k][k], [(j, v) for j, v in rows[k].items() if j > k]
+            for i in sorted(below[k]):
+                l = rows[i].pop(k) / piv
+                lower[i][k] = l
+                ri = rows[i]
+                for j, v in urow:
+                    if j in ri:
+                        ri[j] = ri[j] - l * v
+                    else:
+                        ri[j] = -l * v
+                        if i > j:
+                            below[j].add(i)
+        self.n, self.perm, self.lower = n, perm, lower
+        self.upper = [{j: v for j, v in rows[i].items() if j > i} for i in range(n)]
+        self.diag = [rows[i][i] for i in range(n)]
+
+    def solve(self, b: ca.SX) -> ca.SX:
+        """x with A x = b (b a column, SX)."""
+        y = [b[p] for p in self.perm]
+        for i in range(self.n):
+            for k, l in self.lower[i].items():
+                y[i] = y[i] - l * y[k]
+        xs = [None] * self.n
+        for i in reversed(range(self.n)):
+            s = y[i]
+            for j, v in self.upper[i].items():
+                s = s - v * xs[j]
+            xs[i] = s / self.diag[i]
+        out = ca.SX.zeros(self.n)
+        out[self.perm] = ca.vertcat(*xs)
+        return out
+
+
+def equilibrium_names(arm) -> list[str]:
+    """Row names of the static-equilibrium residual: ``<joint>.qddot`` then ``<state>.dot``."""
+    return [f"{j}.qddot" for j in arm.joints] + [f"{n}.dot" for n in arm.x_names[2 * arm.nq:]]
+
+
+def symbolic_functions(arm, h: float = STEP_S, functions=None) -> dict[str, ca.Function]:
+    """The exported functions as SX ``casadi.Function`` objects, keyed by short name (module doc),
+    named ``armocp_<config>_<name>`` as in the C code."""
+    _check_ode_arm(arm)
+    wanted = _check_functions(functions)
+    x, u, ode = arm.dae["x"], arm.dae["p"], arm.dae["ode"]
+    nq, pre = arm.nq, _prefix(arm)
+    opts = {"cse": True}
+    out = {}
+    if "f" in wanted:
+        out["f"] = ca.Function(pre + "f", [x, u], [ode], ["x", "u"], ["xdot"], opts)
+    if "h" in wanted:
+        out["h"] = ca.Function(pre + "h", [x, u], [arm.h(x, u)], ["x", "u"], ["y"], opts)
+    if "dfdx" in wanted:
+        out["dfdx"] = ca.Function(pre + "dfdx", [x, u], [ca.jacobian(ode, x)], ["x", "u"], ["dfdx"], opts)
+    if "dfdu" in wanted:
+        out["dfdu"] = ca.Function(pre + "dfdu", [x, u], [ca.jacobian(ode, u)], ["x", "u"], ["dfdu"], opts)
+    if "equilibrium" in wanted:
+        at_rest = ca.vertcat(x[:nq], ca.SX.zeros(nq), x[2 * nq:])
+        r = ca.substitute(ode, x, at_rest)[nq:]
+        out["equilibrium"] = ca.Function(pre + "equilibrium", [x, u], [r], ["x", "u"], ["residual"], opts)
+    if "step" in wanted or "steps" in wanted:
+        step = ros2_step(arm, h)
+        step = ca.Function(pre + "step", [x, u], [step(x, u)], ["x", "u"], ["x_next"], opts)
+        if "step" in wanted:
+            out["step"] = step
+        if "steps" in wanted:
+            n = n_steps_per_second(h)
+            out["steps"] = step.mapaccum(pre + "steps", n, ["x"], ["x_next"])
+    if "ode" in wanted:
+        out["ode"] = ca.Function(pre + "ode", [x, u], [ode], ["x", "u"], ["ode"], opts)
+    return out
+
+
+def n_steps_per_second(h: float = STEP_S) -> int:
+    """Steps in the exported ``steps`` loop: 1 s of simulated time."""
+    return max(1, int(round(1.0 / h)))
+
+
+def _prefix(arm) -> str:
+    cfg = re.sub(r"[^A-Za-z0-9_]", "_", arm.config)
+    return f"armocp_{cfg}_"
+
+
+def _check_ode_arm(arm):
+    if getattr(arm, "massless", False):
+        raise ParameterError("C export supports the ODE arm (massless=False) only; this arm is the massless DAE")
+
+
+def _check_functions(functions):
+    if functions is None:
+        return list(FUNCTIONS)
+    names = [functions] if isinstance(functions, str) else list(functions)
+    unknown = [n for n in names if n not in FUNCTIONS]
+    if unknown or not names:
+        raise UnknownNameError(f"functions {unknown or names!r}: expected a non-empty selection of {list(FUNCTIONS)}")
+    return [n for n in FUNCTIONS if n in names]
+
+
+# ---------------------------------------------------------------------------------- compiler
+def find_compiler() -> str:
+    """Path of the system C compiler: ``$CC`` if set, else ``cc``, ``gcc`` or ``clang`` on PATH.
+
+    Raises :class:`~armocp.errors.BuildError` (naming what was looked for) when there is none."""
+    cc = os.environ.get("CC")
+    names = [cc] if cc else ["cc", "gcc", "clang"]
+    for name in names:
+        path = shutil.which(name)
+        if path:
+            return path
+    where = f"CC={cc!r} is not an executable on PATH" if cc else "none of cc, gcc, clang is on PATH"
+    raise BuildError(f"no C compiler: {where} (PATH={os.environ.get('PATH', '')!r}); {INSTALL_HINT}")
+
+
+def _compile(cc: str, source: Path, library: Path) -> tuple[list[str], float]:
+    cmd = [cc, *CFLAGS, str(source), "-o", str(library), "-lm"]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:
+        raise BuildError(f"could not run the C compiler {cc!r}: {exc}; {INSTALL_HINT}") from exc
+    if proc.returncode != 0:
+        tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-15:])
+        raise BuildError(f"compiling {source.name} failed (exit {proc.returncode}): {' '.join(cmd)}\n{tail}")
+    return cmd, time.perf_counter() - t0
+
+
+def _writable_dir(out_dir) -> Path:
+    out = Path(out_dir).expanduser()
+    if out.exists() and not out.is_dir():
+        raise BuildError(f"output directory {str(out)!r} is not a directory; expected a writable directory path")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BuildError(f"output directory {str(out)!r} is not writable: cannot create it ({exc}); "
+                         "expected a writable directory path") from exc
+    if not out.is_dir():
+        raise BuildError(f"output directory {str(out)!r} is not a directory; expected a writable directory path")
+    return out
+
+
+# ---------------------------------------------------------------------------------- export
+def export_c(arm, out_dir, functions=None, *, h: float = STEP_S, example=None, compile: bool = True) -> Path:
+    """Generate C for ``arm``'s functions (module doc), compile it into a shared library and
+    return the library's path.
+
+    - ``functions``: a subset of :data:`FUNCTIONS` (default all).
+    - ``h``: the integrator step in s (default 1 ms).
+    - ``example``: the C example's run, a dict with ``q`` (rad, default mid-range), ``alpha``,
+      ``gamma_stat``, ``gamma_dyn`` (dimensionless, as :meth:`VirtualArm.inputs`) and ``t_end``
+      (s); the initial state is ``arm.steady_state`` there (default :data:`EXAMPLE`).
+    - ``compile=False`` writes the sources only (no compiler needed) and returns the C file.
+
+    Everything is written into a temporary directory inside ``out_dir`` and moved into place
+    only after the compiler succeeded, so a failed or interrupted export leaves a previous good
+    export untouched.  Raises :class:`~armocp.errors.BuildError` when there is no C compiler,
+    ``out_dir`` is not writable or compilation fails.
+    """
+    _check_ode_arm(arm)
+    _check_functions(functions)
+    cc = find_compiler() if compile else None  # refuse before any work
+    out = _writable_dir(out_dir)
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=".armocp-export-", dir=out))
+    except OSError as exc:
+        raise BuildError(f"output directory {str(out)!r} is not writable ({exc}); expected a writable directory") from exc
+    try:
+        fns = symbolic_functions(arm, h, functions)
+        base = _prefix(arm)[:-1]  # armocp_<config>
+        cg = ca.CodeGenerator(base + ".c", {"with_header": True})
+        for name, fn in fns.items():
+            cg.add(fn)
+            if name == "ode":
+                cg.add(fn.jacobian())  # jac_<ode>: casadi.external hands it to CVODES
+        cg.generate(str(stage) + os.sep)
+        c_file, h_file = stage / (base + ".c"), stage / (base + ".h")
+        (stage / (base + "_model.h")).write_text(_model_header(arm, fns, base, h))
+        (stage / (base + "_example.h")).write_text(_example_header(arm, base, example))
+        files = [c_file.name, h_file.name, base + "_model.h", base + "_example.h"]
+        manifest = {
+            "config": arm.config, "muscles": list(arm.muscles), "joints": list(arm.joints),
+            "armocp_version": __version__, "casadi_version": ca.__version__,
+            "step_s": h, "n_steps": n_steps_per_second(h) if "steps" in fns else None,
+            "method": "ROS2 (Verwer et al. 1999), gamma = 1 + 1/sqrt(2), exact Jacobian, sparse LU",
+            "functions": {k: fn.name() for k, fn in fns.items()},
+            "nx": arm.nx, "nu": arm.nu, "ny": len(arm.y_names),
+            "x_names": list(arm.x_names), "u_names": list(arm.u_names), "y_names": list(arm.y_names),
+            "residual_names": equilibrium_names(arm),
+            "c_sha256": hashlib.sha256(c_file.read_bytes()).hexdigest(),
+        }
+        result = c_file
+        if compile:
+            lib_name = f"lib{base}.so"
+            cmd, seconds = _compile(cc, c_file, stage / lib_name)
+            files.append(lib_name)
+            manifest.update(library=lib_name, compile_command=[Path(cmd[0]).name, *cmd[1:]],
+                            compile_time_s=round(seconds, 3))
+            result = out / lib_name
+        else:
+            result = out / c_file.name
+        (stage / (base + ".json")).write_text(json.dumps(manifest, indent=1))
+        files.append(base + ".json")  # last: its presence marks a complete export
+        for name in files:
+            os.replace(stage / name, out / name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return result
+
+
+def _ident(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]", "_", name)
+
+
+def _c_string_list(var: str, items) -> str:
+    body = ",\n".join(f'  "{s}"' for s in items)
+    return f"static const char *const {var}[] = {{\n{body}\n}};\n"
+
+
+def _model_header(arm, fns, base: str, h: float) -> str:
+    guard = base.upper() + "_MODEL_H"
+    res_names = equilibrium_names(arm)
+    lines = [
+        f"/* {base}_model.h: layout of the exported virtual arm '{arm.config}' (armocp {__version__},",
+        f" * CasADi {ca.__version__}).  Generated by armocp.export_c; do not edit.",
+        " *",
+        f" * muscles: {' '.join(arm.muscles)};  joints: {' '.join(arm.joints)}",
+        " * Units: angles rad, angular velocities rad/s, fascicle lengths m, forces N, afferents",
+        " * pulses/s, inputs (alpha, gamma) dimensionless in [0, 1]; see the name arrays below.",
+        " *",
+        " * Every function has CasADi's calling convention (see the declarations in",
+        f" * {base}.h): int fn(const casadi_real** arg, casadi_real** res, casadi_int* iw,",
+        " * casadi_real* w, int mem), with work sizes from fn_work(); dense vectors in the",
+        " * orders below; dfdx and dfdu are sparse (compressed column, pattern from",
+        " * fn_sparsity_out(0)).  step(x, u) advances x by ARMOCP_STEP_S seconds (ROS2, u held).",
+        " */",
+        f"#ifndef {guard}", f"#define {guard}", f'#include "{base}.h"', "",
+        f'#define ARMOCP_CONFIG "{arm.config}"',
+        f"#define ARMOCP_NX {arm.nx}", f"#define ARMOCP_NU {arm.nu}", f"#define ARMOCP_NY {len(arm.y_names)}",
+        f"#define ARMOCP_NQ {arm.nq}", f"#define ARMOCP_NR {len(res_names)}  /* equilibrium residual rows */",
+        f"#define ARMOCP_NMUSCLES {len(arm.muscles)}",
+        f"#define ARMOCP_STEP_S {h!r}  /* s */", "",
+    ]
+    for k, fn in fns.items():
+        lines.append(f"#define ARMOCP_{k.upper()} {fn.name()}")
+        lines.append(f"#define ARMOCP_{k.upper()}_WORK {fn.name()}_work")
+    if "steps" in fns:
+        lines.append(f"#define ARMOCP_N_STEPS {n_steps_per_second(h)}  /* steps() runs this many steps */")
+    lines.append("")
+    for what, names in (("X", arm.x_names), ("U", arm.u_names), ("Y", arm.y_names), ("R", res_names)):
+        lines += [f"#define ARMOCP_{what}_{_ident(n)} {i}" for i, n in enumerate(names)]
+        lines.append("")
+    lines.append(_c_string_list("ARMOCP_X_NAMES", arm.x_names))
+    lines.append(_c_string_list("ARMOCP_X_UNITS", [arm.unit(n) for n in arm.x_names]))
+    lines.append(_c_string_list("ARMOCP_U_NAMES", arm.u_names))
+    lines.append(_c_string_list("ARMOCP_Y_NAMES", arm.y_names))
+    lines.append(_c_string_list("ARMOCP_Y_UNITS", [arm.unit(n) for n in arm.y_names]))
+    lines.append(_c_string_list("ARMOCP_R_NAMES", res_names))
+    lines.append(f"#endif /* {guard} */\n")
+    return "\n".join(lines)
+
+
+def example_setup(arm, example=None) -> tuple[np.ndarray, np.ndarray, float]:
+    """The C example's initial state, inputs and duration (s): ``arm.steady_state`` at
+    ``example["q"]`` (rad; default the middle of the joint ranges) with constant alpha and
+    gamma (defaults :data:`EXAMPLE`)."""
+    ex = dict(EXAMPLE)
+    ex.update(example or {})
+    q = ex.get("q")
+    if q is None:
+        q = 0.5 * (arm.skeleton.lower + arm.skeleton.upper)
+    t_end = float(ex["t_end"])
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ParameterError(f"example t_end = {t_end!r} s; expected a positive duration in s")
+    x0 = arm.steady_state(q, ex["alpha"], ex["gamma_stat"], ex["gamma_dyn"])
+    u = arm.inputs(ex["alpha"], ex["gamma_stat"], ex["gamma_dyn"])
+    return x0, u, t_end
+
+
+def _c_array(var: str, values) -> str:
+    body = ",\n".join(f"  {v!r}" for v in map(float, values))
+    return f"static const casadi_real {var}[] = {{\n{body}\n}};\n"
+
+
+def _example_header(arm, base: str, example) -> str:
+    x0, u, t_end = example_setup(arm, example)
+    guard = base.upper() + "_EXAMPLE_H"
+    return "\n".join([
+        f"/* {base}_example.h: the standalone example's run (generated by armocp.export_c).",
+        " * x0: arm.steady_state at the joint angles below with the constant inputs u, so",
+        " * muscles and spindles start settled; the skeleton moves if the net torque is not 0. */",
+        f"#ifndef {guard}", f"#define {guard}", f'#include "{base}_model.h"',
+        f"#define ARMOCP_EXAMPLE_T_END {t_end!r}  /* s */",
+        "/* initial joint angles (rad): " + ", ".join(f"{j} {v!r}" for j, v in zip(arm.joints, x0[:arm.nq])) + " */",
+        _c_array("ARMOCP_EXAMPLE_X0", x0), _c_array("ARMOCP_EXAMPLE_U", u),
+        f"#endif /* {guard} */\n"])
+
+
+# ---------------------------------------------------------------------------------- loading
+def load_compiled(path) -> dict[str, ca.Function]:
+    """The functions of an export as ``casadi.external`` Functions, keyed by short name
+    (``"f"``, ``"h"``, ``"dfdx"``, ``"dfdu"``, ``"equilibrium"``, ``"step"``, ``"steps"``,
+    ``"ode"``: whichever were exported).
+
+    ``path``: the shared library written by :func:`export_c`, or its directory if it holds one
+    export.  The manifest ``armocp_<config>.json`` next to the library names the functions.
+    Note: a process keeps the first library it loaded from a path; load a re-export in a new process.
+    """
+    p = Path(path).expanduser()
+    if p.is_dir():
+        manifests = sorted(p.glob("armocp_*.json"))
+        if len(manifests) != 1:
+            raise BuildError(f"{str(p)!r} holds {len(manifests)} exports ({[m.name for m in manifests]}); "
+                             "expected exactly one, or pass the library path (lib<name>.so)")
+        manifest_path = manifests[0]
+    else:
+        if not p.is_file():
+            raise BuildError(f"no compiled library at {str(p)!r}; expected a path written by armocp.export_c")
+        stem = p.name[3:] if p.name.startswith("lib") else p.name
+        manifest_path = p.with_name(stem.rsplit(".", 1)[0] + ".json")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise BuildError(f"cannot read the export manifest {str(manifest_path)!r}: {exc}") from exc
+    if "library" not in manifest:
+        raise BuildError(f"the export in {str(manifest_path.parent)!r} was written without compiling (compile=False)")
+    lib = manifest_path.with_name(manifest["library"])
+    if not lib.is_file():
+        raise BuildError(f"the manifest {manifest_path.name} names {lib.name}, which does not exist")
+    if manifest.get("casadi_version") != ca.__version__:
+        raise BuildError(f"{lib.name} was generated with CasADi {manifest.get('casadi_version')}, this is "
+                         f"CasADi {ca.__version__}; re-export it")
+    try:
+        return {k: ca.external(name, str(lib)) for k, name in manifest["functions"].items()}
+    except RuntimeError as exc:
+        raise BuildError(f"cannot load {str(lib)!r}: {str(exc).strip().splitlines()[-1]}") from exc
+
+
+# ---------------------------------------------------------------------------------- cached ODE
+_ODE = weakref.WeakKeyDictionary()
+
+
+def cache_dir() -> Path:
+    """Per-user cache of compiled ODE libraries: ``$ARMOCP_CACHE``, else
+    ``$XDG_CACHE_HOME/armocp``, else ``~/.cache/armocp``."""
+    if os.environ.get("ARMOCP_CACHE"):
+        return Path(os.environ["ARMOCP_CACHE"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "armocp"
+
+
+def compiled_ode(arm) -> ca.Function:
+    """The arm's ODE as compiled C, ready for ``casadi.integrator(..., "cvodes", fun, ...)``:
+    the library's ``(x, u) -> ode`` (with its Jacobian ``jac_...`` in the same library, which
+    CVODES uses) wrapped by :func:`dae_function` into the integrator's signature
+    ``(t, x, z, p, u) -> (ode, alg, quad, zero)`` that CasADi 3.8 requires.
+
+    Built once per arm object in a process and once per machine: the library is cached in
+    :func:`cache_dir` under a name keyed on the armocp and CasADi versions and a hash of the
+    generated C; it is compiled to a temporary file and renamed into place (atomic)."""
+    _check_ode_arm(arm)
+    try:
+        return _ODE[arm]
+    except (KeyError, TypeError):
+        pass
+    fn = symbolic_functions(arm, functions=["ode"])["ode"]
+    name = fn.name()
+    cg = ca.CodeGenerator(name + ".c")
+    cg.add(fn)
+    cg.add(fn.jacobian())
+    src = cg.dump()
+    key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{src}".encode()).hexdigest()[:16]
+    directory = cache_dir()
+    lib = directory / f"{name}-{key}.so"
+    if not lib.is_file():
+        cc = find_compiler()
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=directory))
+        except OSError as exc:
+            raise BuildError(f"cache directory {str(directory)!r} is not writable ({exc}); set ARMOCP_CACHE "
+                             "to a writable directory") from exc
+        try:
+            c_file = tmp / (name + ".c")
+            c_file.write_text(src)
+            _compile(cc, c_file, tmp / lib.name)
+            os.replace(tmp / lib.name, lib)  # atomic: concurrent builders produce the same file
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        ext = ca.external(name, str(lib))
+    except RuntimeError as exc:
+        raise BuildError(f"cannot load the cached library {str(lib)!r}: {exc}; delete it to rebuild") from exc
+    out = dae_function(ext, arm.nx, arm.nu)
+    try:
+        _ODE[arm] = out
+    except TypeError:  # not weak-referenceable: no in-process memo
+        pass
+    return out
+
+
+def dae_function(ode: ca.Function, nx: int, nu: int) -> ca.Function:
+    """Wrap a Function ``(x, u) -> ode`` into the signature ``casadi.integrator`` requires
+    (inputs ``t, x, z, p, u``, outputs ``ode, alg, quad, zero``; the empty ones of size 0).
+    Derivatives go through ``ode``'s own (for an external: the library's ``jac_`` function)."""
+    x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    ins = {"t": ca.MX.sym("t"), "x": x, "z": ca.MX(0, 1), "p": ca.MX(0, 1), "u": u}
+    outs = {"ode": ode(x, u)}
+    return ca.Function(ode.name() + "_dae", [ins[k] for k in ca.dyn_in()],
+                       [outs.get(k, ca.MX(0, 1)) for k in ca.dyn_out()], ca.dyn_in(), ca.dyn_out())
+
+
+# ---------------------------------------------------------------------------------- CLI
+def cli_export(args) -> int:
+    """``armocp export --config NAME --out DIR``: export and print the files written."""
+    from .arm import VirtualArm
+
+    arm = VirtualArm(args.config)
+    t0 = time.perf_counter()
+    lib = export_c(arm, args.out)
+    manifest = json.loads(lib.with_name(_prefix(arm)[:-1] + ".json").read_text())
+    base = _prefix(arm)[:-1]
+    for name in (base + ".c", base + ".h", base + "_model.h", base + "_example.h", lib.name, base + ".json"):
+        print(lib.parent / name)
+    print(f"armocp export: {arm.config} ({arm.nx} states, {arm.nu} inputs, {len(arm.y_names)} outputs), "
+          f"compiled in {manifest['compile_time_s']:.1f} s, {time.perf_counter() - t0:.1f} s in all",
+          file=sys.stderr)
+    return 0
