@@ -80,17 +80,10 @@ INSTALL_HINT = "install one, e.g. `apt-get install gcc` (Debian/Ubuntu), or set 
 
 # ---------------------------------------------------------------------------------- symbolic
 def ros2_step(arm, h: float = STEP_S) -> ca.Function:
-    """One ROS2 step of ``h`` seconds as an SX ``casadi.Function`` ``(x, u) -> x_next`` (module doc)."""
-    _check_ode_arm(arm)
-    if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
-        raise ParameterError(f"step h = {h!r} s; expected a positive step in s (e.g. 1e-3)")
-    x, u, ode = arm.dae["x"], arm.dae["p"], arm.dae["ode"]
-    f = ca.Function("f_in_step", [x, u], [ode])
-    J = ca.jacobian(ode, x)
-    lu = SparseLU(ca.SX.eye(arm.nx) - ROS2_GAMMA * h * J)  # one factorisation, two solves
-    k1 = lu.solve(ode)
-    k2 = lu.solve(f(x + h * k1, u) - 2 * k1)
-    return ca.Function("step", [x, u], [x + 1.5 * h * k1 + 0.5 * h * k2], ["x", "u"], ["x_next"], {"cse": True})
+    """One ROS2 step of ``h`` seconds, ``(x, u) -> x_next`` (module doc), as a ``casadi.Function``:
+    MX glue calling the SX pieces of :func:`_core` (f and its Jacobian, the sparse LU factor
+    and solve), so the C of the step holds no second copy of the model."""
+    return _core(arm)["step"](h)
 
 
 class SparseLU:
@@ -98,10 +91,11 @@ class SparseLU:
     approximate-minimum-degree order of its pattern (CasADi ``Sparsity.amd``).
 
     Work and fill follow the sparsity, so the ROS2 step's LU of I - gamma h J costs about
-    1e3 operations for va6 where a sparse Householder QR costs 1.2e4.  No pivoting is safe
-    for this matrix: I - gamma h J has a unit diagonal plus gamma h times the (negative)
-    stiff self-rates, so the pivots only grow; ``tests/test_export.py`` checks the solve
-    against LAPACK's pivoted LU at random states.
+    1e3 operations for va6 where CasADi's symbolic sparse Householder QR costs 1.2e4.  No
+    pivoting is a choice, not a guarantee: it suits I - gamma h J, whose diagonal is 1 plus
+    gamma h times the (negative) self-rates of the stiff states, so the stiff rows are led by
+    large pivots; ``tests/test_export.py`` checks the generated step against the same formula
+    solved with LAPACK's pivoted LU at random states (agreement to 1e-10 relative).
     """
 
     def __init__(self, A: ca.SX):
@@ -142,6 +136,22 @@ class SparseLU:
         self.upper = [{j: v for j, v in rows[i].items() if j > i} for i in range(n)]
         self.diag = [rows[i][i] for i in range(n)]
 
+    def values(self) -> list:
+        """The factors' entries, flat (L row by row, then U row by row, then the diagonal)."""
+        return ([v for r in self.lower for v in r.values()] + [v for r in self.upper for v in r.values()]
+                + list(self.diag))
+
+    def rebind(self, vec) -> "SparseLU":
+        """The same structure with the entries taken from ``vec`` (in :meth:`values` order),
+        e.g. symbols, so the solve can be a function of its own."""
+        it = iter(vec[k] for k in range(vec.numel()))
+        new = object.__new__(SparseLU)
+        new.n, new.perm = self.n, self.perm
+        new.lower = [{k: next(it) for k in r} for r in self.lower]
+        new.upper = [{k: next(it) for k in r} for r in self.upper]
+        new.diag = [next(it) for _ in self.diag]
+        return new
+
     def solve(self, b: ca.SX) -> ca.SX:
         """x with A x = b (b a column, SX)."""
         y = [b[p] for p in self.perm]
@@ -164,38 +174,97 @@ def equilibrium_names(arm) -> list[str]:
     return [f"{j}.qddot" for j in arm.joints] + [f"{n}.dot" for n in arm.x_names[2 * arm.nq:]]
 
 
+_CORE = weakref.WeakKeyDictionary()
+
+
+def _core(arm) -> dict:
+    """The SX building blocks, built once per arm: ``ode`` (x, u) -> xdot; ``derivatives``
+    (x, u) -> (xdot, df/dx, df/du) (one graph, common subexpressions shared); ``lu_factor``
+    (A) -> factors and ``lu_solve`` (factors, b) -> A^-1 b for A = I - gamma h df/dx
+    (:class:`SparseLU`); and ``step(h)`` building the ROS2 step from them."""
+    try:
+        return _CORE[arm]
+    except (KeyError, TypeError):
+        pass
+    x, u, ode = arm.dae["x"], arm.dae["p"], arm.dae["ode"]
+    pre, nx, opts = _prefix(arm), arm.nx, {"cse": True}
+    Jx, Ju = ca.jacobian(ode, x), ca.jacobian(ode, u)
+    core = {
+        "ode": ca.Function(pre + "ode", [x, u], [ode], ["x", "u"], ["ode"], opts),
+        "derivatives": ca.Function(pre + "derivatives", [x, u], [ode, Jx, Ju], ["x", "u"],
+                                   ["ode", "dfdx", "dfdu"], opts),
+    }
+    sp_A = Jx.sparsity() + ca.Sparsity.diag(nx)
+    A = ca.SX.sym("A", sp_A)
+    lu = SparseLU(A)
+    vals = ca.vertcat(*lu.values())
+    F, b = ca.SX.sym("lu", vals.numel()), ca.SX.sym("b", nx)
+    core["lu_factor"] = ca.Function(pre + "lu_factor", [A], [vals], ["A"], ["lu"], opts)
+    core["lu_solve"] = ca.Function(pre + "lu_solve", [F, b], [lu.rebind(F).solve(b)], ["lu", "b"], ["x"], opts)
+
+    def step(h=STEP_S):
+        if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+            raise ParameterError(f"step h = {h!r} s; expected a positive step in s (e.g. 1e-3)")
+        X, U = ca.MX.sym("x", nx), ca.MX.sym("u", arm.nu)
+        f0, J, _ = core["derivatives"](X, U)
+        factors = core["lu_factor"](ca.project(ca.MX.eye(nx) - ROS2_GAMMA * h * J, sp_A))
+        k1 = core["lu_solve"](factors, f0)
+        k2 = core["lu_solve"](factors, core["ode"](X + h * k1, U) - 2 * k1)
+        return ca.Function(pre + "step", [X, U], [X + 1.5 * h * k1 + 0.5 * h * k2], ["x", "u"], ["x_next"])
+
+    core["step"] = step
+    try:
+        _CORE[arm] = core
+    except TypeError:
+        pass
+    return core
+
+
 def symbolic_functions(arm, h: float = STEP_S, functions=None) -> dict[str, ca.Function]:
-    """The exported functions as SX ``casadi.Function`` objects, keyed by short name (module doc),
-    named ``armocp_<config>_<name>`` as in the C code."""
+    """The exported functions as ``casadi.Function`` objects, keyed by short name (module doc),
+    named ``armocp_<config>_<name>`` as in the C code.
+
+    The model's graph is in two SX functions only (:func:`_core`: ``ode`` and ``derivatives``);
+    ``f``, ``dfdx``, ``dfdu``, ``equilibrium``, ``step`` and ``jac_..._ode`` are MX functions
+    calling them, so the C holds each expression once (smaller code, shorter compiles)."""
     _check_ode_arm(arm)
     wanted = _check_functions(functions)
-    x, u, ode = arm.dae["x"], arm.dae["p"], arm.dae["ode"]
-    nq, pre = arm.nq, _prefix(arm)
-    opts = {"cse": True}
+    core, pre, nq = _core(arm), _prefix(arm), arm.nq
+    X, U = ca.MX.sym("x", arm.nx), ca.MX.sym("u", arm.nu)
+    f0, jx, ju = core["derivatives"](X, U)
     out = {}
     if "f" in wanted:
-        out["f"] = ca.Function(pre + "f", [x, u], [ode], ["x", "u"], ["xdot"], opts)
+        out["f"] = ca.Function(pre + "f", [X, U], [core["ode"](X, U)], ["x", "u"], ["xdot"])
     if "h" in wanted:
-        out["h"] = ca.Function(pre + "h", [x, u], [arm.h(x, u)], ["x", "u"], ["y"], opts)
+        x, u = arm.dae["x"], arm.dae["p"]
+        out["h"] = ca.Function(pre + "h", [x, u], [arm.h(x, u)], ["x", "u"], ["y"], {"cse": True})
     if "dfdx" in wanted:
-        out["dfdx"] = ca.Function(pre + "dfdx", [x, u], [ca.jacobian(ode, x)], ["x", "u"], ["dfdx"], opts)
+        out["dfdx"] = ca.Function(pre + "dfdx", [X, U], [jx], ["x", "u"], ["dfdx"])
     if "dfdu" in wanted:
-        out["dfdu"] = ca.Function(pre + "dfdu", [x, u], [ca.jacobian(ode, u)], ["x", "u"], ["dfdu"], opts)
+        out["dfdu"] = ca.Function(pre + "dfdu", [X, U], [ju], ["x", "u"], ["dfdu"])
     if "equilibrium" in wanted:
-        at_rest = ca.vertcat(x[:nq], ca.SX.zeros(nq), x[2 * nq:])
-        r = ca.substitute(ode, x, at_rest)[nq:]
-        out["equilibrium"] = ca.Function(pre + "equilibrium", [x, u], [r], ["x", "u"], ["residual"], opts)
+        at_rest = ca.vertcat(X[:nq], ca.MX.zeros(nq), X[2 * nq:])
+        out["equilibrium"] = ca.Function(pre + "equilibrium", [X, U], [core["ode"](at_rest, U)[nq:]],
+                                         ["x", "u"], ["residual"])
     if "step" in wanted or "steps" in wanted:
-        step = ros2_step(arm, h)
-        step = ca.Function(pre + "step", [x, u], [step(x, u)], ["x", "u"], ["x_next"], opts)
+        step = core["step"](h)
         if "step" in wanted:
             out["step"] = step
         if "steps" in wanted:
-            n = n_steps_per_second(h)
-            out["steps"] = step.mapaccum(pre + "steps", n, ["x"], ["x_next"])
+            out["steps"] = step.mapaccum(pre + "steps", n_steps_per_second(h), ["x"], ["x_next"])
     if "ode" in wanted:
-        out["ode"] = ca.Function(pre + "ode", [x, u], [ode], ["x", "u"], ["ode"], opts)
+        out["ode"] = core["ode"]
     return out
+
+
+def ode_jacobian(arm) -> ca.Function:
+    """``jac_armocp_<config>_ode``: the Jacobian of ``ode`` in the form ``casadi.external``
+    looks for (inputs x, u, out_ode; outputs jac_ode_x, jac_ode_u), calling ``derivatives``."""
+    core, nx = _core(arm), arm.nx
+    X, U, out_ode = ca.MX.sym("x", arm.nx), ca.MX.sym("u", arm.nu), ca.MX.sym("out_ode", ca.Sparsity(nx, 1))
+    _, jx, ju = core["derivatives"](X, U)
+    return ca.Function("jac_" + core["ode"].name(), [X, U, out_ode], [jx, ju], ["x", "u", "out_ode"],
+                       ["jac_ode_x", "jac_ode_u"])
 
 
 def n_steps_per_second(h: float = STEP_S) -> int:
@@ -297,7 +366,7 @@ def export_c(arm, out_dir, functions=None, *, h: float = STEP_S, example=None, c
         for name, fn in fns.items():
             cg.add(fn)
             if name == "ode":
-                cg.add(fn.jacobian())  # jac_<ode>: casadi.external hands it to CVODES
+                cg.add(ode_jacobian(arm))  # jac_<ode>: casadi.external hands it to CVODES
         cg.generate(str(stage) + os.sep)
         c_file, h_file = stage / (base + ".c"), stage / (base + ".h")
         (stage / (base + "_model.h")).write_text(_model_header(arm, fns, base, h))
@@ -492,7 +561,7 @@ def compiled_ode(arm) -> ca.Function:
     name = fn.name()
     cg = ca.CodeGenerator(name + ".c")
     cg.add(fn)
-    cg.add(fn.jacobian())
+    cg.add(ode_jacobian(arm))
     src = cg.dump()
     key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{src}".encode()).hexdigest()[:16]
     directory = cache_dir()
