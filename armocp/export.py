@@ -31,17 +31,19 @@ The integrator step: ROS2, the two-stage Rosenbrock method of Verwer, Spee, Blom
     (I - gamma h J) k2 = f(x_n + h k1) - 2 k1
     x_{n+1} = x_n + 3/2 h k1 + 1/2 h k2,       J = df/dx (x_n), exact, by AD
 
-Why this one: the spindles' intrafusal masses give eigenvalues of order -1e5 /s, so an explicit
-step of 1 ms is out; ROS2 is L-stable with the exact Jacobian (the stiff modes are damped, not
+Why this one: the spindles' intrafusal masses give eigenvalues down to about -1e5 /s (va6,
+measured), so an explicit step of 1 ms is out; ROS2 is L-stable with the exact Jacobian (the stiff modes are damped, not
 ringing), second order, and linearly implicit: one Jacobian, one sparse factorisation and two
 solves per step, i.e. exactly one Newton iteration per stage with no iteration count to tune
-and no convergence test (a fixed-cost step for real-time use).  Measured on va6 (1 s,
-movements of 0.3 to 1.7 rad, reference CVODES at rtol 1e-10): backward Euler with 1, 2 or 3
-Newton iterations all err by 3.4e-4 rad on the gentle movement (more iterations change the
-result by < 1e-6 rad: the error is the method's first order, not the Newton solve) and by
-up to 6e-2 rad on a fast one, where ROS2 errs by 2.5e-6 and 1.5e-3 rad.  The linear systems
-are solved by a symbolic sparse LU (:class:`SparseLU`, approximate-minimum-degree order, no
-pivoting): written in SX, so the whole step is straight-line C with no run-time decisions,
+and no convergence test (a fixed-cost step for real-time use).  Measured on va6 over 1 s
+from settled states (``python benchmarks/bench_export.py --schemes``; max joint-angle error
+against CVODES at rtol 1e-10): backward Euler with 1, 2 or 3 Newton iterations errs by
+6.6e-5 / 1.3e-3 / 1.2e-3 / 4.2e-2 rad on movements of 0.05 / 0.47 / 0.34 / 1.62 rad, the same
+for every iteration count (the error is the method's first order, not the Newton solve, so
+iterating more buys nothing); ROS2 errs by 3.9e-7 / 1.7e-5 / 1.3e-4 / 2.0e-3 rad (the last:
+full flexor drive, the arm driven into its end stops).  The linear systems are solved by a
+symbolic sparse LU (:class:`SparseLU`, approximate-minimum-degree order, no pivoting):
+written in SX, so factorisation and solves are straight-line C with no run-time decisions,
 and 10x cheaper than CasADi's symbolic sparse QR.  Measured costs are in ``benchmarks/bench_export.py``.
 """
 

@@ -248,6 +248,12 @@ def test_refuses_without_a_c_compiler(arm, tmp_path, monkeypatch):
     with pytest.raises(BuildError, match=r"none of cc, gcc, clang.*apt-get install gcc"):
         export.export_c(arm, tmp_path / "b")
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    # the sources alone need no compiler
+    src = export.export_c(arm, tmp_path / "c", functions=["f"], compile=False)
+    assert src == tmp_path / "c" / "armocp_va6.c" and src.is_file()
+    assert not list((tmp_path / "c").glob("*.so"))
+    with pytest.raises(BuildError, match="without compiling"):
+        export.load_compiled(tmp_path / "c")
 
 
 def test_refuses_an_unwritable_output_directory(arm, tmp_path):
