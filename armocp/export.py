@@ -20,7 +20,8 @@ The exported functions (C symbol ``armocp_<c>_<name>``; every one is ``casadi.ex
                                  the arm can stay at rest at q with its muscles and spindles settled
     step(x, u) -> x_next         one fixed step of ``STEP_S`` = 1 ms (see below), u held constant
     steps(x0, U) -> X            ``round(1 s / STEP_S)`` = 1000 such steps in a C loop; U is nu x N
-                                 (column k acts on step k), X[:, k] the state after step k + 1
+                                 (column k acts on step k; nu x 1 holds it for all steps),
+                                 X[:, k] the state after step k + 1
     ode(x, u) -> ode             f again, named for ``casadi.integrator``, with ``jac_..._ode`` so that
                                  CVODES gets its Jacobian from the same library
 

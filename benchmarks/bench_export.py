@@ -91,8 +91,10 @@ def run(config: str, out_root: Path):
     mx_x, mx_u = ca.MX.sym("x", arm.nx), ca.MX.sym("u", arm.nu)
     f_mx = ca.Function("f_mx", [mx_x, mx_u], [arm.f(mx_x, mx_u)])
     f_expanded = f_mx.expand()
-    f_cse = export.symbolic_functions(arm, functions=["f"])["f"]
-    print(f"f: {arm.f.n_instructions()} SX instructions ({f_cse.n_instructions()} after CSE, as exported)")
+    core = export._core(arm)
+    print(f"f: {arm.f.n_instructions()} SX instructions ({core['ode'].n_instructions()} after CSE, as exported); "
+          f"f with df/dx and df/du: {core['derivatives'].n_instructions()}; sparse LU factor "
+          f"{core['lu_factor'].n_instructions()}, solve {core['lu_solve'].n_instructions()}")
 
     out = out_root / config
     t = time.perf_counter()
@@ -103,8 +105,6 @@ def run(config: str, out_root: Path):
     print(f"export: {t_export:.1f} s in all, of which compiling {size:.1f} MB of C "
           f"({' '.join(manifest['compile_command'][:4])}): {manifest['compile_time_s']:.1f} s")
     fns = export.load_compiled(lib)
-    step_sym = export.ros2_step(arm)
-    print(f"step: {step_sym.n_instructions()} SX instructions")
 
     rows = [
         ("SX function (arm.f)", best_of(lambda: arm.f(x0, u)), per_eval_map(arm.f, x0, u)),
