@@ -93,17 +93,17 @@ def run(config: str, out_root: Path):
     f_expanded = f_mx.expand()
     core = export._core(arm)
     print(f"f: {arm.f.n_instructions()} SX instructions ({core['ode'].n_instructions()} after CSE, as exported); "
-          f"f with df/dx and df/du: {core['derivatives'].n_instructions()}; sparse LU factor "
-          f"{core['lu_factor'].n_instructions()}, solve {core['lu_solve'].n_instructions()}")
+          f"f with df/dx and df/du: {core['derivatives'].n_instructions()}; ROS2 step (J, sparse LU, "
+          f"two stages): {core['step']().n_instructions()}")
 
     out = out_root / config
     t = time.perf_counter()
     lib = export.export_c(arm, out)
     t_export = time.perf_counter() - t
     manifest = json.loads((out / f"armocp_{config}.json").read_text())
-    size = (out / f"armocp_{config}.c").stat().st_size / 1e6
-    print(f"export: {t_export:.1f} s in all, of which compiling {size:.1f} MB of C "
-          f"({' '.join(manifest['compile_command'][:4])}): {manifest['compile_time_s']:.1f} s")
+    size = sum((out / name).stat().st_size for name in manifest["c_sources"]) / 1e6
+    print(f"export: {t_export:.1f} s in all, of which compiling {size:.1f} MB of C in "
+          f"{len(manifest['c_sources'])} files (-O2 -fPIC, concurrently): {manifest['compile_time_s']:.1f} s")
     fns = export.load_compiled(lib)
 
     rows = [

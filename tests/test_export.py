@@ -9,7 +9,6 @@ once per module.
 """
 
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -80,14 +79,17 @@ def _assert_rel(actual, expected, rtol, what):
 def test_export_writes_the_files_and_a_manifest(arm, exported):
     out, lib, fns = exported
     assert lib == out / "libarmocp_va6.so" and lib.is_file()
-    for name in ("armocp_va6.c", "armocp_va6.h", "armocp_va6_model.h", "armocp_va6_example.h", "armocp_va6.json"):
+    for name in ("armocp_va6.c", "armocp_va6.h", "armocp_va6_step.c", "armocp_va6_step.h", "armocp_va6_model.h",
+                 "armocp_va6_example.h", "armocp_va6.json"):
         assert (out / name).is_file(), name
     assert not [p for p in out.iterdir() if p.name.startswith(".armocp-export-")], "staging directory left behind"
     manifest = json.loads((out / "armocp_va6.json").read_text())
     assert manifest["x_names"] == arm.x_names and manifest["u_names"] == arm.u_names
     assert manifest["y_names"] == arm.y_names and manifest["step_s"] == 1e-3
     assert set(fns) == set(export.FUNCTIONS)
-    assert manifest["compile_command"][1:4] == ["-O2", "-fPIC", "-shared"]
+    assert set(manifest["c_sources"]) == {"armocp_va6.c", "armocp_va6_step.c"}
+    assert all({"-O2", "-fPIC"} <= set(cmd) for cmd in manifest["compile_commands"])
+    assert "-shared" in manifest["compile_commands"][-1]
 
 
 def test_header_lists_names_in_order(arm, exported):
@@ -284,7 +286,7 @@ def test_failed_export_keeps_the_previous_good_one(arm, exported, tmp_path, monk
         monkeypatch.setenv("CC", str(fake))
         expected = BuildError
     else:
-        def interrupted(cc, source, library):
+        def interrupted(cc, sources, library):
             library.write_bytes(b"half")
             raise KeyboardInterrupt
 

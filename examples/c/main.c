@@ -9,7 +9,7 @@
  * Build (see the Makefile; OUT is the export directory, e.g. from `armocp export --out OUT`):
  *   cc -O2 -I OUT main.c -L OUT -larmocp_va6 -Wl,-rpath,OUT -lm -o arm_va6
  * or without the shared library, compiling the generated code in:
- *   cc -O2 -I OUT main.c OUT/armocp_va6.c -lm -o arm_va6
+ *   cc -O2 -I OUT main.c OUT/armocp_va6.c OUT/armocp_va6_step.c -lm -o arm_va6
  * Another configuration: -DARMOCP_EXAMPLE_HEADER='"armocp_va15_example.h"'.
  */
 #include <stdio.h>
