@@ -1,6 +1,6 @@
 """Fit the musculotendon paths and write armocp/data/muscle_paths.toml.
 
-Run from the repository root (about a minute on one core):
+Run from the repository root (about 10 minutes on one core; the three-joint biceps take most of it):
 
     ARMOCP_BRIDGE=... PYTHONPATH=. python scripts/fit_paths.py [--muscles DA,BS] [--reference DIR]
 
@@ -19,6 +19,16 @@ What is fixed, what is tuned
   on the via points (20 mm from the start ~ 1 mm), clearance of the wrap end points from their
   cylinders (>= 2 mm over the whole range: this keeps the smooth wrap analytic), and a few
   physiological side conditions where the reference is doubtful (PHYSIOLOGY below).
+
+Known shortfalls (tests/test_paths.py KNOWN_SHORTFALLS):
+- BR elbow (rms ~4.8 mm > 4): the Table 1 origin is 82 mm from the flexion axis, which bounds the
+  moment arm of the segment leaving it; the reference (origin 92 mm from the axis) peaks at 89.9 mm.
+  Bulk wraps in front of the humerus were tried (designs 2-5) and do not help.
+- Bsh forearm (rms ~5.4 mm > 4): the Table 1 origin and insertion are already 38.2 cm apart in the
+  longest posture (Table 3 Lmt_max 38.13 cm); wrapping the tendon round the radius for the
+  reference's -15 mm supination arm lengthens the pronated path past +10 %.  The Lmt_max band
+  (+-8.5 %, steep) wins; the supination arm is smaller (peak -7.7 mm instead of -15 mm).
+- PQ: the Table 1 origin cannot be used (ORIGIN_EXCEPTION) -- the only origin not from Table 1.
 
 Reference postures (README of the reference): elbow rows at shoulder 0 (abducted90), forearm 0;
 forearm rows at elbow 90, shoulder 0; shoulder rows (hinge) at elbow 90, forearm 0.  Angle
@@ -130,6 +140,7 @@ DESIGN = {
     ),
     "Blh": [
         dict(
+        senses=[(1, 1), (-1, 1)],  # radius-wrap side -1 never won (fits of 2026-12-14); saves time
         vias=[
             ("humerus", (0.02131, 0.01793, 0.01028), "long head over the top of the humeral head into the bicipital groove [HP BIClong-P3]"),
             ("humerus", (0.02280, -0.17540, -0.00630), "distal anterior humerus, above the elbow [HP BIClong-P8]"),
@@ -143,6 +154,7 @@ DESIGN = {
     ],
     "Bsh": [
         dict(
+        senses=[(1, 1), (-1, 1)],  # radius-wrap side -1 never won (fits of 2026-12-14); saves time
         vias=[
             ("humerus", (0.01117, -0.07576, -0.01101), "short head along the medial humeral shaft [HP BICshort-P3]"),
             ("humerus", (0.02280, -0.17540, -0.00630), "distal anterior humerus, above the elbow [HP BICshort-P5]"),
@@ -312,8 +324,10 @@ class MuscleFit:
         for k, (_, xyz, _) in enumerate(design["vias"]):
             for c, v in zip("xyz", xyz):
                 add(f"via{k}.{c}", v, v - VIA_BOUND, v + VIA_BOUND)
+        ib = design.get("insertion_bound", INSERTION_BOUND)
+        self.insertion_bound = ib
         for c in "xyz":
-            add(f"ins.{c}", 0.0, -INSERTION_BOUND, INSERTION_BOUND)
+            add(f"ins.{c}", 0.0, -ib, ib)
         for k, w in enumerate(design["wraps"]):
             add(f"wrap{k}.r", w["radius"], 0.004, 0.035)
             for c, v in zip("xyz", w["centre"]):
@@ -493,7 +507,7 @@ def fit_muscle(name, sk, rows, lmt_max, lower, upper, verbose=True):
     designs = DESIGN[name] if isinstance(DESIGN[name], list) else [DESIGN[name]]
     best = None
     for d_index, design in enumerate(designs):
-        for senses in itertools.product((1, -1), repeat=len(design["wraps"])):
+        for senses in design.get("senses") or itertools.product((1, -1), repeat=len(design["wraps"])):
             mf = MuscleFit(name, design, senses, sk, rows.get(name, []), lmt_max, lower, upper)
             mf.feasible_start(lower, upper)
             if not np.all(np.isfinite(np.array(mf.f_res(mf.x0)))):
@@ -555,7 +569,7 @@ def toml_for(mf: MuscleFit, x, rep, lmax_model, lmt_max, wmax) -> str:
         f'body = "{ins.body}"',
         f"xyz = {_vec3(np.array(ins.xyz))}",
         f"table1 = {_vec3(t1)}",
-        f"source = {_s('Table 1 (cm -> m), shifted by the fit by (' + ', '.join(f'{s:+.2f}' for s in shift) + f') mm (bound {INSERTION_BOUND / MM:.0f} mm per coordinate)')}",
+        f"source = {_s('Table 1 (cm -> m), shifted by the fit by (' + ', '.join(f'{s:+.2f}' for s in shift) + f') mm (bound {mf.insertion_bound / MM:.0f} mm per coordinate)')}",
     ]
     for w, wm in zip(path.wraps, wmax):
         if wm < 1e-6:  # never engages over the range of motion: leave it out
