@@ -366,6 +366,7 @@ def export_c(arm, out_dir, functions=None, *, h: float = STEP_S, example=None, c
     _check_functions(functions)
     cc = find_compiler() if compile else None  # refuse before any work
     out = _writable_dir(out_dir)
+    _remove_stale_stages(out)
     try:
         stage = Path(tempfile.mkdtemp(prefix=".armocp-export-", dir=out))
     except OSError as exc:
@@ -417,6 +418,17 @@ def export_c(arm, out_dir, functions=None, *, h: float = STEP_S, example=None, c
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return result
+
+
+def _remove_stale_stages(out: Path, age_s: float = 6 * 3600.0):
+    """Staging directories of exports killed hard (no cleanup ran), older than ``age_s`` s."""
+    now = time.time()
+    for p in out.glob(".armocp-export-*"):
+        try:
+            if p.is_dir() and now - p.stat().st_mtime > age_s:
+                shutil.rmtree(p, ignore_errors=True)
+        except OSError:
+            pass
 
 
 def _ident(name: str) -> str:

@@ -12,6 +12,7 @@
  *   cc -O2 -I OUT main.c OUT/armocp_va6.c OUT/armocp_va6_step.c -lm -o arm_va6
  * Another configuration: -DARMOCP_EXAMPLE_HEADER='"armocp_va15_example.h"'.
  */
+#define _POSIX_C_SOURCE 199309L /* clock_gettime under -std=c99 */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
