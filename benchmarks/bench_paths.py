@@ -1,9 +1,10 @@
 """Evaluation time of Lmt(q) and R(q) = -dLmt/dq for the 15 muscles of va15.
 
 Run from the repository root:  PYTHONPATH=. python benchmarks/bench_paths.py
-Variants: the SX Functions as built (``paths.lmt``, ``paths.moment_arms``), the same after
-``expand()``, and one Function giving both, through casadi's Python call and through the
-lower-overhead numeric call of a compiled-free ``Function`` on a DM.
+Variants: the same expression built on MX (the skeleton's frame placements as one Function
+call node) and that graph expanded to SX; the SX Functions as built (``paths.lmt``,
+``paths.moment_arms``) and after ``expand()`` (a no-op for SX); one Function giving both; and
+mapped over 1000 postures.  Times are per call from Python (casadi's virtual machine, no C code).
 """
 
 from __future__ import annotations
@@ -32,7 +33,15 @@ def main():
     qs = ca.SX.sym("q", 3)
     L = paths.lmt_expr(qs)
     both = ca.Function("both", [qs], [L, -ca.jacobian(L, qs)])
+    qm = ca.MX.sym("q", 3)  # the same expression on MX: the skeleton's fk stays one call node
+    Lm = paths.lmt_expr(qm)
+    lmt_mx = ca.Function("lmt_mx", [qm], [Lm])
+    R_mx = ca.Function("R_mx", [qm], [-ca.jacobian(Lm, qm)])
     rows = [
+        ("lmt (MX graph, fk as a call)", lmt_mx),
+        ("lmt (MX graph) expanded to SX", lmt_mx.expand()),
+        ("moment_arms (MX graph)", R_mx),
+        ("moment_arms (MX graph) expanded", R_mx.expand()),
         ("lmt (SX Function)", paths.lmt),
         ("lmt expanded", paths.lmt.expand()),
         ("moment_arms (SX Function)", paths.moment_arms),
