@@ -222,7 +222,7 @@ def test_standalone_c_program_equals_the_python_run(arm, exported, tmp_path):
 
 
 # ----------------------------------------------------------------------------- compiled CVODES
-def test_simulate_compiled_equals_symbolic_and_is_cached(arm, tmp_path, monkeypatch):
+def test_simulate_compiled_equals_symbolic_and_is_cached(arm, exported, tmp_path, monkeypatch):
     monkeypatch.setenv("ARMOCP_CACHE", str(tmp_path / "cache"))
     q0 = 0.5 * (arm.skeleton.lower + arm.skeleton.upper)
     x0, u = arm.steady_state(q0, MOVE_ALPHA, 0.3, 0.3), arm.inputs(MOVE_ALPHA, 0.3, 0.3)
@@ -231,6 +231,10 @@ def test_simulate_compiled_equals_symbolic_and_is_cached(arm, tmp_path, monkeypa
     assert fast.settings["compiled"] and not slow.settings["compiled"]
     assert np.abs(fast.x[:, : arm.nq] - slow.x[:, : arm.nq]).max() < 1e-8
     assert np.allclose(fast.y, slow.y, rtol=1e-6, atol=1e-8)
+    # the exported library's ode (with its jac_ function) works the same way
+    ode = export.dae_function(exported[2]["ode"], arm.nx, arm.nu)
+    lib = simulate(arm, 0.5, u, x0, dt=0.01, compiled=ode)
+    assert np.abs(lib.x[:, : arm.nq] - slow.x[:, : arm.nq]).max() < 1e-8
     libs = list((tmp_path / "cache").glob("armocp_va6_ode-*.so"))
     assert len(libs) == 1
     assert export.compiled_ode(arm) is export.compiled_ode(arm)  # memo per arm
