@@ -2,12 +2,16 @@
 
 ``export_c(arm, out_dir)`` writes, for configuration ``<c>`` (e.g. ``va6``)::
 
-    armocp_<c>.c / armocp_<c>.h   CasADi-generated C (self-contained, needs only libm) and its declarations
+    armocp_<c>.c / .h             CasADi-generated C (self-contained, needs only libm) and declarations
+    armocp_<c>_step.c / .h        the same for the integrator step (a file of its own: compiled concurrently)
     armocp_<c>_model.h            sizes, the names and units of states, inputs, outputs and residual rows
                                   in their order, index macros and the step size
     armocp_<c>_example.h          a settled initial state and constant inputs for the C example
-    libarmocp_<c>.so              the compiled library (cc -O2 -fPIC -shared)
-    armocp_<c>.json               manifest: function names, sizes, versions, compile command and time
+    libarmocp_<c>.so              the compiled library (cc -O2 -fPIC, linked -shared)
+    armocp_<c>.json               manifest: function names, sizes, versions, compile commands and time
+
+Units: SI throughout (angles rad, lengths m, forces N, time s), fascicle-internal states as in
+:mod:`armocp.muscle` / :mod:`armocp.spindle`, afferents pulses/s, inputs dimensionless in [0, 1].
 
 The exported functions (C symbol ``armocp_<c>_<name>``; every one is ``casadi.external``-loadable):
 
