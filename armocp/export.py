@@ -43,9 +43,9 @@ solves per step, i.e. exactly one Newton iteration per stage with no iteration c
 and no convergence test (a fixed-cost step for real-time use).  Measured on va6 over 1 s
 from settled states (``python benchmarks/bench_export.py --schemes``; max joint-angle error
 against CVODES at rtol 1e-10): backward Euler with 1, 2 or 3 Newton iterations errs by
-6.6e-5 / 1.3e-3 / 1.2e-3 / 4.2e-2 rad on movements of 0.05 / 0.47 / 0.34 / 1.62 rad, the same
+1.1e-4 / 1.3e-3 / 1.3e-3 / 4.2e-2 rad on movements of 0.08 / 0.48 / 0.37 / 1.61 rad, the same
 for every iteration count (the error is the method's first order, not the Newton solve, so
-iterating more buys nothing); ROS2 errs by 3.9e-7 / 1.7e-5 / 1.3e-4 / 2.0e-3 rad (the last:
+iterating more buys nothing); ROS2 errs by 6.7e-7 / 1.7e-5 / 1.5e-4 / 2.0e-3 rad (the last:
 full flexor drive, the arm driven into its end stops).  The linear systems are solved by a
 symbolic sparse LU (:class:`SparseLU`, approximate-minimum-degree order, no pivoting):
 written in SX, so factorisation and solves are straight-line C with no run-time decisions,
