@@ -174,13 +174,6 @@ def _q_of(row):
 # (muscle, joint) pairs that miss their rms limit, and why (reported to the lead; see
 # scripts/fit_paths.py).  They are excluded from the main test and checked, strictly expected to
 # fail, by test_known_shortfalls -- so fixing one makes that test fail until it is removed here.
-KNOWN_SHORTFALLS = {
-    ("BR", "elbow"): "Table 1 BR origin is 82 mm from the elbow axis, which bounds the moment arm of any "
-    "straight segment leaving it; the reference peaks at 89.9 mm (its origin is 92 mm from the axis)",
-    ("Bsh", "forearm"): "Table 1 Bsh origin/insertion are already 38.2 cm apart in the longest posture "
-    "(Table 3 Lmt_max 38.13 cm): the reference supination arm (-15 mm) adds the length of a wrap round the "
-    "radius and pushes max Lmt past +10 %; the fit keeps Lmt_max within +8.5 % instead",
-}
 
 
 def _compare(paths, rows):
@@ -219,25 +212,14 @@ def _compare(paths, rows):
     return table, failures, crossed_ref
 
 
-def test_known_shortfalls(paths):
-    """The pairs in KNOWN_SHORTFALLS, against the same limits (expected to fail: see the reasons)."""
-    _, failures, _ = _compare(paths, _reference_rows())
-    missed = [msg for pair in KNOWN_SHORTFALLS for msg in failures[pair]]
-    if missed:
-        pytest.xfail("; ".join(missed) + " -- " + " | ".join(KNOWN_SHORTFALLS.values()))
-    pytest.fail(f"the known shortfalls {sorted(KNOWN_SHORTFALLS)} now meet their limits: remove them from KNOWN_SHORTFALLS")
-
-
 def test_moment_arms_match_the_reference(paths):
     rows = _reference_rows()
     table, failures, crossed_ref = _compare(paths, rows)
     print("\nmuscle joint  rows(ok in range/all)  rms mm (limit)  rms incl. ok rows outside the VA range"
           "   peak ref mm @deg   peak model mm @deg   sign errors")
     print("\n".join(table))
-    bad = [msg for pair, msgs in failures.items() if pair not in KNOWN_SHORTFALLS for msg in msgs]
+    bad = [msg for msgs in failures.values() for msg in msgs]
     assert not bad, "\n".join(bad)
-    # sign agreement holds for the known shortfalls too
-    assert not [msg for pair in KNOWN_SHORTFALLS for msg in failures[pair] if "sign" in msg]
     # the model's muscles cross exactly the joints the reference lists them on
     G = _grid(paths, (8, 8, 8))
     Rg = np.abs(np.array(paths.moment_arms.map(G.shape[1])(G))).reshape(15, G.shape[1], 3)  # map stacks n x 3 blocks
