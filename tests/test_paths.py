@@ -171,11 +171,6 @@ def _q_of(row):
     return j, np.array(q)
 
 
-# (muscle, joint) pairs that miss their rms limit, and why (reported to the lead; see
-# scripts/fit_paths.py).  They are excluded from the main test and checked, strictly expected to
-# fail, by test_known_shortfalls -- so fixing one makes that test fail until it is removed here.
-
-
 def _compare(paths, rows):
     """Per (muscle, joint): table line and failure messages."""
     lo, hi = paths.skeleton.lower, paths.skeleton.upper
