@@ -13,14 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .. import gto  # noqa: E402
-from ..io import atomic_path  # noqa: E402
-
-
-def _save(fig, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-    return path
+from . import save_png  # noqa: E402
 
 
 def draw(out_dir: Path) -> list[Path]:
@@ -40,7 +33,7 @@ def draw(out_dir: Path) -> list[Path]:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    p1 = _save(fig, out_dir / "gto_static.png")
+    p1 = save_png(fig, out_dir / "gto_static.png", dpi=120)
 
     g = gto.LinCragoGTO()
     x = ca.SX.sym("x", 2)
@@ -61,5 +54,5 @@ def draw(out_dir: Path) -> list[Path]:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    p2 = _save(fig, out_dir / "gto_step.png")
+    p2 = save_png(fig, out_dir / "gto_step.png", dpi=120)
     return [p1, p2]

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from . import save_png
 
 DEG = math.pi / 180
 SWEEPS = (  # (joint index, reference joint name, title, fixed posture)
@@ -91,7 +91,4 @@ def draw(out_dir: Path, config: str = "va15") -> list[Path]:
     fig.tight_layout()
     out_dir = Path(out_dir)
     target = out_dir / "moment_arms.png"
-    with atomic_path(target) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return [target]
+    return [save_png(fig, target, dpi=110)]

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from . import save_png
 
 
 def _plt():
@@ -41,13 +41,6 @@ def draw(out_dir: Path, muscle: str = "BS") -> list[Path]:
     paths = [_properties(plt, m, out_dir), _dynamics(plt, m, Muscle.load(muscle, massless=True),
                                                       out_dir)]
     return paths
-
-
-def _save(plt, fig, path):
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return path
 
 
 def _vec(builder, *arrays):
@@ -145,7 +138,7 @@ def _properties(plt, m, out_dir):
                  f"L0T = {m.Lse0 * 100:.2f} cm, S/F = {m.fractions.get('S', 0):.1f}/"
                  f"{m.fractions.get('F', 0):.1f}, units {m.units_per_type}")
     fig.tight_layout()
-    return _save(plt, fig, out_dir / f"muscle_{m.name}_properties.png")
+    return save_png(fig, out_dir / f"muscle_{m.name}_properties.png")
 
 
 def _dynamics(plt, m, mm, out_dir):
@@ -230,4 +223,4 @@ def _dynamics(plt, m, mm, out_dir):
 
     fig.suptitle(f"Virtual Muscle {m.name}: dynamics (exact switches)")
     fig.tight_layout()
-    return _save(plt, fig, out_dir / f"muscle_{m.name}_dynamics.png")
+    return save_png(fig, out_dir / f"muscle_{m.name}_dynamics.png")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from . import save_png
 
 DEG = math.pi / 180
 POSTURES = (  # (shoulder, elbow, forearm) in deg
@@ -55,7 +55,4 @@ def draw(out_dir: Path, config: str = "va15") -> list[Path]:
     fig.suptitle(f"Musculotendon paths ({config}), seen from above (thorax frame; grey: clavicle-scapula-GH-elbow-radial head-hand)", fontsize=11)
     fig.tight_layout(rect=(0, 0, 0.92, 0.96))
     target = Path(out_dir) / "paths.png"
-    with atomic_path(target) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
-    return [target]
+    return [save_png(fig, target, dpi=100)]

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..io import atomic_path  # noqa: E402
+from . import save_png  # noqa: E402
 
 
 def draw_result(result, muscles, out_dir, title: str = "", stem: str = "simulation") -> list[Path]:
@@ -60,8 +60,4 @@ def draw_result(result, muscles, out_dir, title: str = "", stem: str = "simulati
         fig.suptitle(title)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / f"{stem}.png"
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return [path]
+    return [save_png(fig, out / f"{stem}.png")]

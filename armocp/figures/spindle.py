@@ -13,16 +13,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..io import atomic_path  # noqa: E402
+from . import save_png  # noqa: E402
 from ..resources import load_data_toml  # noqa: E402
 from ..spindle import Spindle  # noqa: E402
-
-
-def _save(fig, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
-    return path
 
 
 def draw_ramp_and_hold(out_dir: Path, params: str = "mileusnic2006") -> Path:
@@ -64,7 +57,7 @@ def draw_ramp_and_hold(out_dir: Path, params: str = "mileusnic2006") -> Path:
     fig.suptitle("Mileusnic et al. 2006 Fig. 3 protocol (ramp 0.95→1.08 L0, grey: L in L0); "
                  "markers: before / dashed: max in ramp / end of record", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    return _save(fig, Path(out_dir) / f"spindle_fig3_ramp_hold_{params}.png")
+    return save_png(fig, Path(out_dir) / f"spindle_fig3_ramp_hold_{params}.png", dpi=120)
 
 
 def draw_activation_map(out_dir: Path) -> Path:
@@ -90,7 +83,7 @@ def draw_activation_map(out_dir: Path) -> Path:
     sec = axes[1].secondary_xaxis("top", functions=(lambda x: 200 * x, lambda f: f / 200))
     sec.set_xlabel("γ (pulses/s)")
     fig.tight_layout()
-    return _save(fig, Path(out_dir) / "spindle_activation_map.png")
+    return save_png(fig, Path(out_dir) / "spindle_activation_map.png", dpi=120)
 
 
 def draw_settled(out_dir: Path) -> Path:
@@ -109,7 +102,7 @@ def draw_settled(out_dir: Path) -> Path:
     axes[0].set_ylabel("firing rate (pulses/s)")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, Path(out_dir) / "spindle_settled.png")
+    return save_png(fig, Path(out_dir) / "spindle_settled.png", dpi=120)
 
 
 def draw(out_dir: Path) -> list[Path]:
