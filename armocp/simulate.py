@@ -192,7 +192,9 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
                 "massless": arm.massless, "compiled": ode_function is not None, "Lce0": {m: arm.muscle[m].L0 for m in arm.muscles}}
     X = np.full((len(t_grid), arm.nx), np.nan)
     X[0] = x0
-    z = np.zeros(arm.nz)
+    Z = np.zeros((len(t_grid), arm.nz))  # massless: the algebraic fascicle velocities (L0/s)
+    if arm.massless:
+        Z[0] = _consistent_z(arm, x0, U[0])
     integrators = {}
     stats = {"n_steps": 0, "n_fevals": 0, "wall_time_s": 0.0}
     start_wall = time.perf_counter()
@@ -208,7 +210,7 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         integ = integrators[key]
         args = {"x0": X[i], "u": U[i: j + 1].T}  # one column per output time; column k acts on [t_k, t_k+1)
         if arm.massless:
-            args["z0"] = z
+            args["z0"] = Z[i]
         try:
             res = integ(**args)
         except RuntimeError as exc:
@@ -220,8 +222,9 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
             break
         xf = np.asarray(res["xf"])
         X[i + 1: j + 1] = xf[:, 1:].T if xf.shape[1] == j - i + 1 else xf.T
-        if arm.massless:
-            z = np.asarray(res["zf"])[:, -1]
+        if arm.massless:  # IDAS returns consistent z at every output time
+            zf = np.asarray(res["zf"])
+            Z[i + 1: j + 1] = zf[:, 1:].T if zf.shape[1] == j - i + 1 else zf.T
         st = integ.stats()
         stats["n_steps"] += int(st.get("nsteps", 0))
         stats["n_fevals"] += int(st.get("nfevals", 0))
@@ -232,11 +235,9 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         print(file=sys.stderr)
     stats["wall_time_s"] = time.perf_counter() - start_wall
     done = i + 1
-    t, X, U = t_grid[:done], X[:done], U[:done]
+    t, X, U, Z = t_grid[:done], X[:done], U[:done], Z[:done]
     if arm.massless:
-        # outputs need the algebraic velocity: solve the DAE at each sample with IDAS's last z
-        # (exact at the samples: z is consistent there)
-        Y = _massless_outputs(arm, X, U)
+        Y = np.asarray(arm.h_dae.map(done)(X.T, Z.T, U.T)).T
     else:
         Y = np.asarray(arm.h.map(done)(X.T, U.T)).T
     units = {n: arm.unit(n) for n in [*arm.y_names, *arm.x_names]}
@@ -251,14 +252,8 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
     return result
 
 
-def _massless_outputs(arm, X, U):
-    z = ca.SX.sym("z", arm.nz)
-    x, u = arm.dae["x"], arm.dae["p"]
-    rf = ca.rootfinder("z_at_x", "newton", ca.Function("g", [z, ca.vertcat(x, u)], [arm.dae["alg"]]),
-                       {"abstol": 1e-12})
-    Y = []
-    zk = np.zeros(arm.nz)
-    for xk, uk in zip(X, U):
-        zk = np.asarray(rf(zk, np.r_[xk, uk])).ravel()
-        Y.append(np.asarray(arm.h_dae(xk, zk, uk)).ravel())
-    return np.array(Y)
+def _consistent_z(arm, x, u):
+    """Massless arm: the fascicle velocities (L0/s) that solve the force balance at (x, u)."""
+    rf = ca.rootfinder("z_at_x", "newton", ca.Function("g", [arm.dae["z"], ca.vertcat(arm.dae["x"], arm.dae["p"])],
+                                                         [arm.dae["alg"]]), {"abstol": 1e-12})
+    return np.asarray(rf(np.zeros(arm.nz), np.r_[x, u])).ravel()

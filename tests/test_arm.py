@@ -195,6 +195,21 @@ def test_tolerance_convergence(va6):
         assert np.max(np.abs(loose[f"{j}.q"] - tight[f"{j}.q"])) < 1e-3
 
 
+def test_massless_arm_on_idas_agrees_with_the_muscle_mass_arm():
+    """The massless-fascicle DAE (IDAS) and the muscle-mass ODE (CVODES) on the Fig. 7 run:
+    VM's fascicle mass is small, so the two must move the arm alike."""
+    arm, ref, problem = run_simulation("fig7.toml")
+    ml = VirtualArm("va6", massless=True)
+    q0 = [problem["q0"][j] for j in ml.joints]
+    x0 = ml.steady_state(q0, **problem["initial_inputs"])
+    res = simulate(ml, 2.0, ml.inputs(**problem["inputs"]), x0)
+    assert res.settings["method"] == "idas"
+    for j in ml.joints:
+        assert np.max(np.abs(res[f"{j}.q"] - ref[f"{j}.q"])) < 0.05 * DEG, j
+    for m in ml.muscles:
+        assert np.max(np.abs(res[f"{m}.F"] - ref[f"{m}.F"])) < 0.01 * ml.muscle[m].F0, m
+
+
 def test_va6_equals_va15_with_the_forearm_locked():
     """The 15-muscle arm with the forearm locked at 0 and the nine extra muscles at alpha = 0
     differs from va6 only by the extra muscles' (passive) forces: the shared muscles and
