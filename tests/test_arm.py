@@ -284,3 +284,20 @@ def test_bad_input_is_named(va6, tmp_path):
     bad.write_text("[model\n")
     with pytest.raises(ModelFileError, match="malformed TOML"):
         run_simulation(bad)
+
+
+def test_input_forms_piecewise_and_function_of_time_agree(va6):
+    q0 = np.array([50 * DEG, 80 * DEG])
+    x0 = va6.steady_state(q0, 0.3, 0.3, 0.3)
+    u1, u2 = va6.inputs(0.3, 0.3, 0.3), va6.inputs(0.6, 0.3, 0.3)
+    piecewise = simulate(va6, 0.6, [(0.0, u1), (0.3, u2)], x0, dt=0.01)
+    timed = simulate(va6, 0.6, lambda t: u1 if t < 0.3 - 1e-9 else u2, x0, dt=0.01)
+    as_dict = simulate(va6, 0.6, {"alpha": 0.3, "gamma_stat": 0.3, "gamma_dyn": 0.3}, x0, dt=0.01)
+    assert np.array_equal(piecewise.x, timed.x)
+    assert piecewise["alpha.BS"][piecewise.t < 0.3] == pytest.approx(0.3)
+    assert piecewise["alpha.BS"][piecewise.t >= 0.3] == pytest.approx(0.6)
+    # until the step, the piecewise run is the constant-input run, to the integration
+    # tolerance (rtol 1e-6: CVODES stops at the input change, so its steps differ)
+    early = as_dict.t < 0.3 - 1e-9
+    assert np.max(np.abs(as_dict.x[early] - piecewise.x[early])) < 1e-6
+    assert not np.allclose(as_dict["elbow.q"][-1], piecewise["elbow.q"][-1])
