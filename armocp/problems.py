@@ -40,7 +40,10 @@ def _get(table: dict, key: str, where: str, kind=None, default=...):
 
 
 def _per_muscle(table, key, where):
-    value = _get(table, key, where, default=0.0)
+    """A drive (dimensionless): a number for every muscle or a {muscle: number} table; 0 if absent."""
+    if key not in table:
+        return 0.0
+    value = table[key]
     if isinstance(value, dict):
         for m, v in value.items():
             _get(value, m, f"{where}, {key}", float)

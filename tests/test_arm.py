@@ -301,3 +301,15 @@ def test_input_forms_piecewise_and_function_of_time_agree(va6):
     early = as_dict.t < 0.3 - 1e-9
     assert np.max(np.abs(as_dict.x[early] - piecewise.x[early])) < 1e-6
     assert not np.allclose(as_dict["elbow.q"][-1], piecewise["elbow.q"][-1])
+
+
+def test_cli_simulate_writes_data_and_figure_and_fails_clearly(tmp_path, capsys):
+    from armocp.cli import main
+
+    assert main(["simulate", "fig7.toml", "--out", str(tmp_path), "--quiet"]) == 0
+    for name in ("simulation.csv", "simulation.json", "simulation.npz", "simulation.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model]\nconfig = 'va7'\n[initial]\nq_deg = {}\n[inputs]\n[simulation]\nt_end = 1.0\n")
+    assert main(["simulate", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "'va7'" in capsys.readouterr().err
