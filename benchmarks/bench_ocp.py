@@ -1,0 +1,91 @@
+"""Optimal-control timings: static posture, the 18-pattern stiffness ladder, collocation.
+
+    python benchmarks/bench_ocp.py [--wall-cap SECONDS] [--meshes 25,50,100] [--sharpness K]
+
+- one static posture solve (solve_posture at B, lambda_min floor 3 N m/rad), NLP built
+  once (build time reported separately) -- IPOPT time and iterations, median of 5;
+- the whole ladder of problems/stiffness_ladder.toml (3 capacities + 18 patterns), IPOPT
+  time and wall time (no forward checks);
+- direct collocation (Radau, degree 3): (a) hold B for 0.5 s against a 2 deg perturbation,
+  (b) reach A -> B in 0.8 s, at 25, 50, 100 intervals, each IPOPT call capped at
+  ``--wall-cap`` s (IPOPT max_wall_time); the status is printed, so a cap hit shows as
+  Maximum_WallTime_Exceeded, never as a time.
+Targets (issue 7): ladder < 2 s; hold at 50 intervals < 5 s; reach at 50 intervals < 10 s.
+For scale: OpenSim Moco ~30 s (hold) and 45-55 s (reach) at 50 intervals on a comparable arm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from armocp import ocp
+from armocp.arm import VirtualArm
+from armocp.errors import SolverError
+from armocp.figures import posture as fp
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--wall-cap", type=float, default=60.0)
+    ap.add_argument("--meshes", default="25,50,100")
+    ap.add_argument("--sharpness", type=float, default=100.0)
+    ap.add_argument("--skip-collocation", action="store_true")
+    args = ap.parse_args()
+
+    problem = fp.read_ladder("stiffness_ladder.toml")
+    t = time.perf_counter()
+    arm = VirtualArm("va6", smooth=problem["arm"]["smooth"])
+    print(f"arm build: {time.perf_counter() - t:.2f} s ({arm.nx} states)")
+    qB = np.array(list(problem["positions"]["B"]["q"].values()))
+    qA = np.array(list(problem["positions"]["A"]["q"].values()))
+    t = time.perf_counter()
+    ocp.solve_posture(arm, qB, stiffness=3.0)
+    print(f"static posture NLP build + first solve: {time.perf_counter() - t:.2f} s")
+    times, its = [], []
+    for _ in range(5):
+        s = ocp.solve_posture(arm, qB, stiffness=3.0)
+        times.append(s.time_s)
+        its.append(s.iterations)
+    print(f"static posture at B (lambda_min >= 3 N m/rad): IPOPT {np.median(times) * 1000:.1f} ms (median of 5), "
+          f"{its[0]} iterations, status {s.status}, residuals force {s.residual['force_N']:.1e} N, "
+          f"torque {s.residual['torque_Nm']:.1e} N m")
+    t = time.perf_counter()
+    solved = fp.solve_ladders(problem, check=False)
+    wall = time.perf_counter() - t
+    n = sum(len(lad["patterns"]) for lad in solved["ladders"].values())
+    its = [p.iterations for lad in solved["ladders"].values() for p in lad["patterns"]]
+    print(f"ladder: {n} patterns + 3 capacities: IPOPT {solved['timing']['ipopt_s']:.2f} s, wall {wall:.2f} s "
+          f"(includes settled-state root solves for the guesses), iterations per pattern "
+          f"median {int(np.median(its))}, max {max(its)}")
+    for name, lad in solved["ladders"].items():
+        e = [p.eig[0] for p in lad["patterns"]]
+        print(f"  {name}: capacity {lad['capacity']:.2f} N m/rad, lambda_min {np.round(e, 2).tolist()}")
+    if args.skip_collocation:
+        return
+    carm = arm if args.sharpness == problem["arm"]["smooth"] else VirtualArm("va6", smooth=args.sharpness)
+    A = ocp.solve_posture(carm, qA, stiffness=4.0)
+    B = ocp.solve_posture(carm, qB, stiffness=2.0)
+    cap = {"max_wall_time": args.wall_cap}
+    for N in [int(v) for v in args.meshes.split(",")]:
+        for name in ("hold", "reach"):
+            t = time.perf_counter()
+            try:
+                if name == "hold":
+                    c, s = ocp.hold_problem(B, T=0.5, N=N, ipopt=cap)
+                else:
+                    c, s = ocp.reach_problem(A, B, T=0.8, N=N, ipopt=cap)
+                status, iters, tip, extra = s.status, s.iterations, s.time_s, f"effort {s.objective:.4f} s"
+            except SolverError as exc:
+                s = exc.result
+                status, iters, tip = s.status, s.iterations, s.time_s
+                extra = f"max defect {s.max_defect:.2e}"
+            print(f"collocation {name:5s} N = {N:3d} ({s.n_variables} variables, sharpness {args.sharpness:g}): "
+                  f"{status}, {iters} iterations, IPOPT {tip:.1f} s, total {time.perf_counter() - t:.1f} s; {extra}",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
