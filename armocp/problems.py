@@ -74,7 +74,7 @@ def read_simulation(path) -> dict:
     run = {"t_end": _get(sim, "t_end", f"{where} [simulation]", float),
            "dt": _get(sim, "dt", f"{where} [simulation]", float, 0.005),
            "rtol": _get(sim, "rtol", f"{where} [simulation]", float, 1e-6),
-           "atol": _get(sim, "atol", f"{where} [simulation]", float, 1e-8)}
+           "atol": _get(sim, "atol", f"{where} [simulation]", float, 1e-6)}
     return {"arm": arm, "q0": q0, "inputs": inputs, "initial_inputs": init_inputs, "run": run,
             "title": str(data.get("title", path.stem)), "path": str(path)}
 

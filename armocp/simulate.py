@@ -136,7 +136,7 @@ def _integrator(arm, grid, method, rtol, atol, max_steps, ode_function=None):
 
 
 def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=None, rtol: float = 1e-6,
-             atol: float = 1e-8, method: str | None = None, chunk: float = 0.25, max_steps: int = 100000,
+             atol: float = 1e-6, method: str | None = None, chunk: float = 0.25, max_steps: int = 100000,
              progress: bool = False, compiled=False) -> SimResult:
     """Simulate ``arm`` from ``x0`` for ``t_end`` seconds.
 
@@ -148,7 +148,8 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
       with the inputs at t = 0).
     - output grid: ``t_grid`` (s, increasing from 0) or every ``dt`` seconds.
     - ``method``: ``"cvodes"`` (default; BDF) or ``"idas"`` (default for a massless arm).
-    - ``rtol``, ``atol``: integrator tolerances; ``chunk`` (s): the run is integrated in pieces
+    - ``rtol``, ``atol``: integrator tolerances (defaults 1e-6, 1e-6: joint angles within about
+      1e-5 rad of a rtol 1e-10 run over the Fig. 7 set-up, twice as fast as atol 1e-8); ``chunk`` (s): the run is integrated in pieces
       of this length so that a failure keeps the samples before it and ``progress`` can
       report.
     - ``compiled``: ``True`` integrates the arm's compiled C code (:func:`armocp.export.compiled_ode`,
