@@ -28,14 +28,14 @@ def _cmd_figure(args) -> int:
     return 0
 
 
-def _cmd_simulate(args) -> int:
+def _simulate_into(problem_file, out: Path, progress: bool) -> None:
+    """Run a simulation problem; write its data and figure (or, on failure, the partial data)."""
+    from .errors import SolverError
     from .figures.simulation import draw_result
     from .problems import run_simulation
-    from .errors import SolverError
 
-    out = Path(args.out)
     try:
-        arm, result, problem = run_simulation(args.problem, progress=not args.quiet)
+        arm, result, problem = run_simulation(problem_file, progress=progress)
     except SolverError as exc:
         partial = getattr(exc, "result", None)
         if partial is not None:  # keep what was done
@@ -46,6 +46,10 @@ def _cmd_simulate(args) -> int:
         print(path)
     for path in draw_result(result, arm.muscles, out, title=problem["title"]):
         print(path)
+
+
+def _cmd_simulate(args) -> int:
+    _simulate_into(args.problem, Path(args.out), progress=not args.quiet)
     return 0
 
 
@@ -58,11 +62,23 @@ def _cmd_posture(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    from .figures import moment_arms, operating_range
     from .figures.posture import run_ladder
 
-    # the paper's Figs 8-9 and the stiffness ellipses, from the shipped ladder problem
-    for path in run_ladder("stiffness_ladder.toml", Path(args.out), progress=not args.quiet):
-        print(path)
+    out = Path(args.out)
+    steps = [
+        ("Fig. 5: moment arms against the reference", lambda: moment_arms.draw(out / "fig5")),
+        ("Fig. 6: fascicle operating ranges", lambda: operating_range.draw(out / "fig6")),
+        ("Fig. 7: open-loop response", lambda: _simulate_into("fig7.toml", out / "fig7", not args.quiet) or []),
+        # Figs 8-9 and the stiffness ellipses, from the shipped ladder problem
+        ("Figs 8-9: stiffness ladder, afferents at A, B, C", lambda: run_ladder("stiffness_ladder.toml", out / "fig8_9",
+                                                                                 progress=not args.quiet)),
+    ]
+    for k, (what, run) in enumerate(steps, 1):
+        if not args.quiet:
+            print(f"[{k}/{len(steps)}] {what}", file=sys.stderr, flush=True)
+        for path in run():
+            print(path)
     return 0
 
 
@@ -97,8 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_posture)
 
-    p = sub.add_parser("reproduce", help="the paper's Fig. 8, Fig. 9 and the ladder's stiffness ellipses "
-                                         "(PNG + data) from the shipped stiffness ladder")
+    p = sub.add_parser("reproduce", help="the paper's experiments: Fig. 5 (moment arms), Fig. 6 (operating ranges), "
+                                         "Fig. 7 (open-loop response), Figs 8-9 and stiffness ellipses (PNG + data)")
     p.add_argument("--out", default="out/reproduce", help="output directory (default ./out/reproduce)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_reproduce)

@@ -313,3 +313,15 @@ def test_cli_simulate_writes_data_and_figure_and_fails_clearly(tmp_path, capsys)
     bad.write_text("[model]\nconfig = 'va7'\n[initial]\nq_deg = {}\n[inputs]\n[simulation]\nt_end = 1.0\n")
     assert main(["simulate", str(bad), "--out", str(tmp_path / "x")]) == 2
     assert "'va7'" in capsys.readouterr().err
+
+
+def test_cli_reproduce_writes_every_figure(tmp_path):
+    from armocp.cli import main
+
+    assert main(["reproduce", "--out", str(tmp_path), "--quiet"]) == 0
+    for rel in ("fig5/moment_arms.png", "fig6/operating_range.png", "fig6/operating_range.csv",
+                "fig7/simulation.png", "fig7/simulation.csv", "fig8_9/fig8.png", "fig8_9/fig9.png",
+                "fig8_9/ellipses.png"):
+        assert (tmp_path / rel).stat().st_size > 0, rel
+    rows = (tmp_path / "fig6/operating_range.csv").read_text().splitlines()
+    assert rows[0] == "muscle,Lce_min_L0,Lce_max_L0" and len(rows) == 16

@@ -27,4 +27,5 @@ FIGURES = {
     "gto": "gto",
     "moment-arms": "moment_arms",
     "paths": "paths",
+    "operating-range": "operating_range",
 }
