@@ -24,6 +24,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+from _timing import best_of
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -55,17 +56,6 @@ int main(void) {
   return 0;
 }
 """
-
-
-def best_of(fn, repeat=5, number=200):
-    """Best per-call time (s) of ``fn`` over ``repeat`` runs of ``number`` calls."""
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        for _ in range(number):
-            fn()
-        best = min(best, (time.perf_counter() - t) / number)
-    return best
 
 
 def per_eval_map(fn, x, u, n=200, repeat=5):
@@ -107,9 +97,9 @@ def run(config: str, out_root: Path):
     fns = export.load_compiled(lib)
 
     rows = [
-        ("SX function (arm.f)", best_of(lambda: arm.f(x0, u)), per_eval_map(arm.f, x0, u)),
-        ("expanded SX (MX wrapper .expand())", best_of(lambda: f_expanded(x0, u)), per_eval_map(f_expanded, x0, u)),
-        ("MX wrapper (not expanded)", best_of(lambda: f_mx(x0, u)), per_eval_map(f_mx, x0, u)),
+        ("SX function (arm.f)", best_of(lambda: arm.f(x0, u), number=200), per_eval_map(arm.f, x0, u)),
+        ("expanded SX (MX wrapper .expand())", best_of(lambda: f_expanded(x0, u), number=200), per_eval_map(f_expanded, x0, u)),
+        ("MX wrapper (not expanded)", best_of(lambda: f_mx(x0, u), number=200), per_eval_map(f_mx, x0, u)),
         ("compiled (casadi.external)", best_of(lambda: fns["f"](x0, u), number=1000), None),
     ]
     print("one f evaluation:           from Python    per eval in a CasADi map")

@@ -16,17 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-
-def best_of(fn, repeat=5, number=2000):
-    """Best per-call time (s) of ``fn`` over ``repeat`` runs of ``number`` calls."""
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        for _ in range(number):
-            fn()
-        best = min(best, (time.perf_counter() - t) / number)
-    return best
+from _timing import best_of
 
 
 def cold_build() -> float:
