@@ -63,7 +63,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import ParameterError, SolverError
-from .stiffness import PLANE, static_model, stiffness_ellipse
+from .stiffness import PLANE, static_model
 
 __all__ = ["solve_posture", "PostureSolution", "PostureProblem", "posture_ladder", "hold_check",
            "Collocation", "OCPSolution"]

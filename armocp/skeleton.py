@@ -19,7 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .errors import BuildError, ModelFileError, ParameterError, UnknownNameError
+from .errors import ModelFileError, ParameterError, UnknownNameError
 from .resources import data_path
 
 #: standard gravity along the thorax -y (m/s^2); thorax y is superior (ISB)

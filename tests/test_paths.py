@@ -149,7 +149,7 @@ def test_second_derivative_finite_and_continuous_along_sweeps(paths):
                 peak = max(peak, np.abs(Hv).max())
                 jump = max(jump, np.abs(np.diff(Hv, axis=1)).max())
             jumps[n] = (peak, jump, (hi[j] - lo[j]) / (n - 1))
-        (p1, j1, h1), (p2, j2, h2) = jumps[1301], jumps[2601]
+        (p1, j1, h1), (_, j2, _) = jumps[1301], jumps[2601]
         print(f"{JOINT_NAME[j]:8s} {h1 / DEG:5.3f}  {p1:10.4f}  {j1:12.2e}  {j1 / j2:6.2f}")
         assert j1 < 5e-3, f"{JOINT_NAME[j]}: d2Lmt/dq2 jumps by {j1:.2e} m/rad^2 between samples {h1 / DEG:.3f} deg apart"
         assert j2 < 0.65 * j1, f"{JOINT_NAME[j]}: jump does not shrink with the step ({j1:.2e} -> {j2:.2e})"

@@ -15,7 +15,7 @@ import pytest
 
 from armocp import ocp
 from armocp import stiffness as st
-from armocp.arm import VirtualArm, limit_torque
+from armocp.arm import limit_torque
 from armocp.errors import ModelFileError, SolverError
 from armocp.figures import posture as fp
 
