@@ -1,4 +1,5 @@
-"""Problem files (TOML, ``problems/*.toml``) read into calls of the package.
+"""Problem files (TOML, ``problems/*.toml``) read into calls of the package: simulations
+(:func:`run_simulation`) and stiffness ladders (:func:`read_ladder`, :func:`solve_ladders`).
 
 Degrees appear only here, at the edge, in keys ending ``_deg``.  Every missing or
 malformed field raises :class:`~armocp.errors.ModelFileError` naming the file and the field.
@@ -7,7 +8,10 @@ malformed field raises :class:`~armocp.errors.ModelFileError` naming the file an
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
+
+import numpy as np
 
 from .errors import ArmocpError, ModelFileError
 from .resources import data_path, load_toml
@@ -94,3 +98,102 @@ def run_simulation(path, progress: bool = False):
         raise type(exc)(f"{problem['path']}: {exc}") from exc
     result = simulate(arm, u=u, x0=x0, progress=progress, **problem["run"])
     return arm, result, problem
+
+
+# ---------------------------------------------------------------------------------- ladders
+#: the hand position stated in the file must match the joint angles to this (m)
+HAND_CHECK_M = 1e-3
+
+
+def read_ladder(path) -> dict:
+    """Read and validate a ladder problem file; angles converted to rad.  Returns a dict with
+    ``arm`` (VirtualArm kwargs), ``positions`` {name: {"q": rad list, "hand": (x, z) m}},
+    ``fractions``, ``gamma``, ``check`` {"dq": rad list, "t_end": s, "tolerance": m},
+    ``gamma_sweep`` (list), ``title``, ``path``."""
+    path = problem_path(path)
+    data = load_toml(path)
+    where = str(path)
+    model = _get(data, "model", where, dict)
+    arm = {"config": _get(model, "config", f"{where} [model]", str)}
+    smooth = _get(model, "smooth", f"{where} [model]", default=True)
+    if not (smooth is True or (isinstance(smooth, (int, float)) and not isinstance(smooth, bool) and smooth > 0)):
+        raise ModelFileError(f"{where} [model]: field 'smooth' must be true or a positive sharpness, got {smooth!r} "
+                             "(the optimiser needs the smooth muscle)")
+    arm["smooth"] = smooth
+    if "path_file" in model:
+        arm["path_file"] = _get(model, "path_file", f"{where} [model]", str)
+    positions_t = _get(data, "positions", where, dict)
+    if not positions_t:
+        raise ModelFileError(f"{where}: [positions] names no position")
+    positions = {}
+    for name, tab in positions_t.items():
+        w = f"{where} [positions.{name}]"
+        if not isinstance(tab, dict):
+            raise ModelFileError(f"{w}: expected a table with q_deg and hand_m, got {tab!r}")
+        qd = _get(tab, "q_deg", w, dict)
+        q = {j: math.radians(_get(qd, j, f"{w} q_deg", float)) for j in qd}
+        hand_t = _get(tab, "hand_m", w, dict)
+        hand = (_get(hand_t, "x", f"{w} hand_m", float), _get(hand_t, "z", f"{w} hand_m", float))
+        positions[name] = {"q": q, "hand": hand}
+    lad = _get(data, "ladder", where, dict)
+    fr = _get(lad, "fractions", f"{where} [ladder]", list)
+    fractions = [_get({"f": f}, "f", f"{where} [ladder] fractions", float) for f in fr]
+    if not fractions or any(f <= 0 for f in fractions) or any(b <= a for a, b in zip(fractions, fractions[1:])):
+        raise ModelFileError(f"{where} [ladder]: fractions {fr!r} must be positive and increasing")
+    gamma = _get(lad, "gamma", f"{where} [ladder]", float)
+    chk = _get(data, "check", where, dict, default={})
+    dq_deg = _get(chk, "perturbation_deg", f"{where} [check]", dict, default={})
+    check = {"dq": {j: math.radians(_get(dq_deg, j, f"{where} [check] perturbation_deg", float)) for j in dq_deg},
+             "t_end": _get(chk, "t_end", f"{where} [check]", float, 8.0),
+             "tolerance": _get(chk, "tolerance_m", f"{where} [check]", float, 1e-3)}
+    sweep_t = _get(data, "gamma_sweep", where, dict, default={"gamma": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]})
+    sweep = [_get({"g": g}, "g", f"{where} [gamma_sweep] gamma", float)
+             for g in _get(sweep_t, "gamma", f"{where} [gamma_sweep]", list)]
+    return {"arm": arm, "positions": positions, "fractions": fractions, "gamma": gamma, "check": check,
+            "gamma_sweep": sweep, "title": str(data.get("title", path.stem)), "path": str(path)}
+
+
+def _build(problem):
+    from .arm import VirtualArm
+
+    try:
+        arm = VirtualArm(**problem["arm"])
+        qs = {n: arm._joint_vector(p["q"]) for n, p in problem["positions"].items()}
+        dq = arm._joint_vector({j: problem["check"]["dq"].get(j, 0.0) + 0.5 * (lo + hi)
+                                for j, lo, hi in zip(arm.joints, arm.skeleton.lower, arm.skeleton.upper)})
+        dq = dq - 0.5 * (arm.skeleton.lower + arm.skeleton.upper)
+    except ArmocpError as exc:
+        raise type(exc)(f"{problem['path']}: {exc}") from exc
+    fk = arm.skeleton.frame_position("hand")
+    for n, q in qs.items():
+        p = np.asarray(fk(q)).ravel()[[0, 2]]
+        stated = np.array(problem["positions"][n]["hand"])
+        if np.linalg.norm(p - stated) > HAND_CHECK_M:
+            raise ModelFileError(f"{problem['path']} [positions.{n}]: hand_m = {stated.tolist()} m but q_deg puts "
+                                 f"the hand at (x, z) = {p.round(4).tolist()} m (expected within {HAND_CHECK_M} m)")
+    return arm, qs, dq
+
+
+def solve_ladders(problem, check: bool = True, progress: bool = False) -> dict:
+    """Solve the ladder at every position (and check each pattern by simulation).  Returns
+    {"arm", "ladders": {name: posture_ladder dict + "checks"}, "timing": {...}}."""
+    from .ocp import hold_check, posture_ladder
+
+    arm, qs, dq = _build(problem)
+    ladders = {}
+    t0 = time.perf_counter()
+    for n, q in qs.items():
+        lad = posture_ladder(arm, q, fractions=problem["fractions"], gamma=problem["gamma"])
+        lad["checks"] = []
+        if check:
+            for j, sol in enumerate(lad["patterns"]):
+                hc = hold_check(sol, dq=dq, t_end=problem["check"]["t_end"], tolerance=problem["check"]["tolerance"])
+                hc.pop("result")
+                lad["checks"].append(hc)
+                if progress:
+                    print(f"posture {n} pattern {j}: lambda_min {sol.eig[0]:.3f} N m/rad, hand settles "
+                          f"{1000 * hc['hand_error_m']:.3f} mm from the target")
+        ladders[n] = lad
+    wall = time.perf_counter() - t0
+    ipopt = sum(lad["time_s"] for lad in ladders.values())
+    return {"arm": arm, "ladders": ladders, "timing": {"wall_s": wall, "ipopt_s": ipopt}}

@@ -24,7 +24,7 @@ import numpy as np
 from armocp import ocp
 from armocp.arm import VirtualArm
 from armocp.errors import SolverError
-from armocp.figures import posture as fp
+from armocp import problems
 
 
 def main():
@@ -35,7 +35,7 @@ def main():
     ap.add_argument("--skip-collocation", action="store_true")
     args = ap.parse_args()
 
-    problem = fp.read_ladder("stiffness_ladder.toml")
+    problem = problems.read_ladder("stiffness_ladder.toml")
     t = time.perf_counter()
     arm = VirtualArm("va6", smooth=problem["arm"]["smooth"])
     print(f"arm build: {time.perf_counter() - t:.2f} s ({arm.nx} states)")
@@ -53,7 +53,7 @@ def main():
           f"{its[0]} iterations, status {s.status}, residuals force {s.residual['force_N']:.1e} N, "
           f"torque {s.residual['torque_Nm']:.1e} N m")
     t = time.perf_counter()
-    solved = fp.solve_ladders(problem, check=False)
+    solved = problems.solve_ladders(problem, check=False)
     wall = time.perf_counter() - t
     n = sum(len(lad["patterns"]) for lad in solved["ladders"].values())
     its = [p.iterations for lad in solved["ladders"].values() for p in lad["patterns"]]

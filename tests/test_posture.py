@@ -17,6 +17,7 @@ from armocp import ocp
 from armocp import stiffness as st
 from armocp.arm import limit_torque
 from armocp.errors import ModelFileError, SolverError
+from armocp import problems
 from armocp.figures import posture as fp
 
 DEG = math.pi / 180
@@ -29,7 +30,7 @@ FIRING = 10.0
 
 @pytest.fixture(scope="module")
 def problem():
-    pr = fp.read_ladder("stiffness_ladder.toml")
+    pr = problems.read_ladder("stiffness_ladder.toml")
     if PATH_FILE:
         pr["arm"]["path_file"] = PATH_FILE
     return pr
@@ -37,7 +38,7 @@ def problem():
 
 @pytest.fixture(scope="module")
 def solved(problem):
-    return fp.solve_ladders(problem, check=True)
+    return problems.solve_ladders(problem, check=True)
 
 
 @pytest.fixture(scope="module")
@@ -197,14 +198,14 @@ def test_unreachable_stiffness_is_reported(solved, arm):
 
 
 def test_bad_problem_file_names_the_field(tmp_path):
-    text = Path(fp.read_ladder("stiffness_ladder.toml")["path"]).read_text()
+    text = Path(problems.read_ladder("stiffness_ladder.toml")["path"]).read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("hand_m = { x = 0.2314", "hand_m = { x = 0.3314"))
     with pytest.raises(ModelFileError, match=r"positions.A.*hand_m"):
-        fp.solve_ladders(fp.read_ladder(bad), check=False)
+        problems.solve_ladders(problems.read_ladder(bad), check=False)
     bad.write_text(text.replace("fractions = [0.2,", "fractions = [0.5,"))
     with pytest.raises(ModelFileError, match="fractions"):
-        fp.read_ladder(bad)
+        problems.read_ladder(bad)
 
 
 def test_cli_posture_writes_figures_and_data(tmp_path, problem, monkeypatch):

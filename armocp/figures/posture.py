@@ -1,7 +1,8 @@
 """The stiffness-ladder experiments of Song et al. (2008) Figs 8-9: problem file, run, figures.
 
-``run_ladder(problem, out_dir)`` reads a ladder problem file (``problems/stiffness_ladder.toml``),
-solves the 18 posture problems with :func:`armocp.ocp.posture_ladder`, checks every pattern
+``run_ladder(problem, out_dir)`` reads a ladder problem file (``problems/stiffness_ladder.toml``,
+through :func:`armocp.problems.read_ladder`), solves the 18 posture problems with
+:func:`armocp.ocp.posture_ladder`, checks every pattern
 by forward simulation from a perturbed state (:func:`armocp.ocp.hold_check`) and writes,
 each atomically into ``out_dir``:
 
@@ -22,7 +23,6 @@ import csv
 import io
 import json
 import math
-import time
 from pathlib import Path
 
 import matplotlib
@@ -31,117 +31,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..errors import ArmocpError, ModelFileError  # noqa: E402
-from ..io import atomic_path, write_text_atomic  # noqa: E402
-from ..problems import _get, problem_path  # noqa: E402
-from ..resources import load_toml  # noqa: E402
-
-#: the hand position stated in the file must match the joint angles to this (m)
-HAND_CHECK_M = 1e-3
-
-
-def read_ladder(path) -> dict:
-    """Read and validate a ladder problem file; angles converted to rad.  Returns a dict with
-    ``arm`` (VirtualArm kwargs), ``positions`` {name: {"q": rad list, "hand": (x, z) m}},
-    ``fractions``, ``gamma``, ``check`` {"dq": rad list, "t_end": s, "tolerance": m},
-    ``gamma_sweep`` (list), ``title``, ``path``."""
-    path = problem_path(path)
-    data = load_toml(path)
-    where = str(path)
-    model = _get(data, "model", where, dict)
-    arm = {"config": _get(model, "config", f"{where} [model]", str)}
-    smooth = _get(model, "smooth", f"{where} [model]", default=True)
-    if not (smooth is True or (isinstance(smooth, (int, float)) and not isinstance(smooth, bool) and smooth > 0)):
-        raise ModelFileError(f"{where} [model]: field 'smooth' must be true or a positive sharpness, got {smooth!r} "
-                             "(the optimiser needs the smooth muscle)")
-    arm["smooth"] = smooth
-    if "path_file" in model:
-        arm["path_file"] = _get(model, "path_file", f"{where} [model]", str)
-    positions_t = _get(data, "positions", where, dict)
-    if not positions_t:
-        raise ModelFileError(f"{where}: [positions] names no position")
-    positions = {}
-    for name, tab in positions_t.items():
-        w = f"{where} [positions.{name}]"
-        if not isinstance(tab, dict):
-            raise ModelFileError(f"{w}: expected a table with q_deg and hand_m, got {tab!r}")
-        qd = _get(tab, "q_deg", w, dict)
-        q = {j: math.radians(_get(qd, j, f"{w} q_deg", float)) for j in qd}
-        hand_t = _get(tab, "hand_m", w, dict)
-        hand = (_get(hand_t, "x", f"{w} hand_m", float), _get(hand_t, "z", f"{w} hand_m", float))
-        positions[name] = {"q": q, "hand": hand}
-    lad = _get(data, "ladder", where, dict)
-    fr = _get(lad, "fractions", f"{where} [ladder]", list)
-    fractions = [_get({"f": f}, "f", f"{where} [ladder] fractions", float) for f in fr]
-    if not fractions or any(f <= 0 for f in fractions) or any(b <= a for a, b in zip(fractions, fractions[1:])):
-        raise ModelFileError(f"{where} [ladder]: fractions {fr!r} must be positive and increasing")
-    gamma = _get(lad, "gamma", f"{where} [ladder]", float)
-    chk = _get(data, "check", where, dict, default={})
-    dq_deg = _get(chk, "perturbation_deg", f"{where} [check]", dict, default={})
-    check = {"dq": {j: math.radians(_get(dq_deg, j, f"{where} [check] perturbation_deg", float)) for j in dq_deg},
-             "t_end": _get(chk, "t_end", f"{where} [check]", float, 8.0),
-             "tolerance": _get(chk, "tolerance_m", f"{where} [check]", float, 1e-3)}
-    sweep_t = _get(data, "gamma_sweep", where, dict, default={"gamma": [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]})
-    sweep = [_get({"g": g}, "g", f"{where} [gamma_sweep] gamma", float)
-             for g in _get(sweep_t, "gamma", f"{where} [gamma_sweep]", list)]
-    return {"arm": arm, "positions": positions, "fractions": fractions, "gamma": gamma, "check": check,
-            "gamma_sweep": sweep, "title": str(data.get("title", path.stem)), "path": str(path)}
-
-
-def _build(problem):
-    from ..arm import VirtualArm
-
-    try:
-        arm = VirtualArm(**problem["arm"])
-        qs = {n: arm._joint_vector(p["q"]) for n, p in problem["positions"].items()}
-        dq = arm._joint_vector({j: problem["check"]["dq"].get(j, 0.0) + 0.5 * (lo + hi)
-                                for j, lo, hi in zip(arm.joints, arm.skeleton.lower, arm.skeleton.upper)})
-        dq = dq - 0.5 * (arm.skeleton.lower + arm.skeleton.upper)
-    except ArmocpError as exc:
-        raise type(exc)(f"{problem['path']}: {exc}") from exc
-    fk = arm.skeleton.frame_position("hand")
-    for n, q in qs.items():
-        p = np.asarray(fk(q)).ravel()[[0, 2]]
-        stated = np.array(problem["positions"][n]["hand"])
-        if np.linalg.norm(p - stated) > HAND_CHECK_M:
-            raise ModelFileError(f"{problem['path']} [positions.{n}]: hand_m = {stated.tolist()} m but q_deg puts "
-                                 f"the hand at (x, z) = {p.round(4).tolist()} m (expected within {HAND_CHECK_M} m)")
-    return arm, qs, dq
-
-
-def solve_ladders(problem, check: bool = True, progress: bool = False) -> dict:
-    """Solve the ladder at every position (and check each pattern by simulation).  Returns
-    {"arm", "ladders": {name: posture_ladder dict + "checks"}, "timing": {...}}."""
-    from ..ocp import hold_check, posture_ladder
-
-    arm, qs, dq = _build(problem)
-    ladders = {}
-    t0 = time.perf_counter()
-    for n, q in qs.items():
-        lad = posture_ladder(arm, q, fractions=problem["fractions"], gamma=problem["gamma"])
-        lad["checks"] = []
-        if check:
-            for j, sol in enumerate(lad["patterns"]):
-                hc = hold_check(sol, dq=dq, t_end=problem["check"]["t_end"], tolerance=problem["check"]["tolerance"])
-                hc.pop("result")
-                lad["checks"].append(hc)
-                if progress:
-                    print(f"posture {n} pattern {j}: lambda_min {sol.eig[0]:.3f} N m/rad, hand settles "
-                          f"{1000 * hc['hand_error_m']:.3f} mm from the target")
-        ladders[n] = lad
-    wall = time.perf_counter() - t0
-    ipopt = sum(lad["time_s"] for lad in ladders.values())
-    return {"arm": arm, "ladders": ladders, "timing": {"wall_s": wall, "ipopt_s": ipopt}}
-
+from ..io import write_text_atomic  # noqa: E402
+from ..problems import read_ladder, solve_ladders  # noqa: E402
+from . import save_png  # noqa: E402
 
 # ---------------------------------------------------------------------------------- writing
-def _save_png(fig, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return path
-
-
 def _save_csv(path: Path, header, rows) -> Path:
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -210,7 +104,7 @@ def draw_fig8(arm, data, out: Path, title="") -> list[Path]:
             a.legend(loc="upper left", fontsize=8)
             b.legend(loc="upper right", fontsize=8)
     fig.suptitle(title or "Fig. 8: steady-state Ia, II and Lce at A, B, C (gamma = 0.3)")
-    png = _save_png(fig, out / "fig8.png")
+    png = save_png(fig, out / "fig8.png")
     rows = [[n, m, float(data[n]["hand"][0]), float(data[n]["hand"][1]), float(data[n]["lce"][i]),
              float(data[n]["Ia"][i]), float(data[n]["II"][i])] for n in names for i, m in enumerate(muscles)]
     c = _save_csv(out / "fig8.csv", ["position", "muscle", "hand_x_m", "hand_z_m", "lce_norm", "Ia_pps", "II_pps"], rows)
@@ -233,7 +127,7 @@ def draw_fig9(arm, data, out: Path) -> list[Path]:
     axes[1, 0].set_ylabel("II (pulses/s)")
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Fig. 9: equilibrium Ia and II against fusimotor drive at A, B, C")
-    png = _save_png(fig, out / "fig9.png")
+    png = save_png(fig, out / "fig9.png")
     rows = [[n, float(g), m, float(data[n]["Ia"][k, i]), float(data[n]["II"][k, i])]
             for n in names for k, g in enumerate(data[n]["gamma"]) for i, m in enumerate(muscles)]
     c = _save_csv(out / "fig9.csv", ["position", "gamma", "muscle", "Ia_pps", "II_pps"], rows)
@@ -275,7 +169,7 @@ def draw_ellipses(arm, ladders, out: Path) -> list[Path]:
         ax.set_ylabel("F_x per m (N/m)")
         ax.axis("equal")
         ax.legend(fontsize=7)
-    png = _save_png(fig, out / "ellipses.png")
+    png = save_png(fig, out / "ellipses.png")
     c = _save_csv(out / "ellipses.csv", ["position", "pattern", "k_floor_Nm_per_rad", "Kq_eig_min", "Kq_eig_max",
                                          "Kx_major_N_per_m", "Kx_minor_N_per_m", "Kx_angle_deg", "Kx_area",
                                          "Kx_xx", "Kx_xz", "Kx_zx", "Kx_zz"], rows)
