@@ -15,6 +15,7 @@ def _cmd_info(args) -> int:
 
     sk = Skeleton.load(args.config)
     print(sk.describe())
+    print("(armocp.VirtualArm runs the arm supported in the horizontal plane: no gravity; see armocp/arm.py)")
     return 0
 
 
