@@ -23,8 +23,6 @@ Joint limits act through smooth passive torques (see :func:`limit_torque`).
 
 from __future__ import annotations
 
-from functools import cached_property
-
 import casadi as ca
 import numpy as np
 
@@ -33,6 +31,7 @@ from .errors import ParameterError, UnknownNameError
 from .muscle import Muscle
 from .paths import MusclePaths
 from .skeleton import Skeleton, default_urdf
+from .smooth import softplus
 from .spindle import Spindle
 
 #: the paper's configurations: muscles and locked joints (rad)
@@ -62,18 +61,13 @@ UNITS = {"q": "rad", "qdot": "rad/s", "qddot": "rad/s^2", "u": "1", "activation"
          "x": "m", "y": "m", "z": "m"}
 
 
-def _softplus(x):
-    # log(1 + e^x) without overflow for large x
-    return ca.fmax(x, 0) + ca.log1p(ca.exp(-ca.fabs(x)))
-
-
 def limit_torque(q, lower, upper, stiffness=LIMIT_STIFFNESS, width=LIMIT_WIDTH):
     """Smooth passive end-stop torque (N m) at joint angle q (rad).
 
     tau = k w [softplus((lower - q)/w) - softplus((q - upper)/w)]: zero-ish inside the
     range, k (q - limit) beyond it, C-infinity everywhere (IPOPT needs second derivatives).
     """
-    return stiffness * width * (_softplus((lower - q) / width) - _softplus((q - upper) / width))
+    return stiffness * width * (softplus((lower - q) / width) - softplus((q - upper) / width))
 
 
 class VirtualArm:
@@ -250,19 +244,13 @@ class VirtualArm:
         return q
 
     # ------------------------------------------------------------------ numeric helpers
-    @cached_property
-    def _geometry(self) -> ca.Function:
-        q = ca.SX.sym("q", self.nq)
-        lmt = self.paths.lmt_expr(q)
-        return ca.Function("geometry", [q], [lmt, -ca.jacobian(lmt, q)], ["q"], ["lmt", "R"])
-
     def lmt(self, q) -> np.ndarray:
         """Musculotendon lengths (m) at joint angles q (rad)."""
-        return np.asarray(self._geometry(self._joint_vector(q))[0]).ravel()
+        return np.asarray(self.paths.lmt(self._joint_vector(q))).ravel()
 
     def moment_arms(self, q) -> np.ndarray:
         """Moment arms (m), n_muscles x nq, at q (rad); + = flexion / horizontal flexion / pronation."""
-        return np.asarray(self._geometry(self._joint_vector(q))[1])
+        return np.asarray(self.paths.moment_arms(self._joint_vector(q)))
 
     def steady_state(self, q, alpha=0.0, gamma_stat=0.0, gamma_dyn=0.0) -> np.ndarray:
         """State with the arm at rest at q (rad) and every muscle and spindle settled there

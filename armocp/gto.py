@@ -24,6 +24,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .resources import load_data_toml
+from .smooth import softplus
 
 X_NAMES = ("w1", "w2")
 
@@ -34,8 +35,8 @@ def _defaults() -> dict:
 
 
 def _softplus(z, k):
-    """log(1 + e^(k z))/k, written to avoid overflow; smooth version of max(z, 0)."""
-    return (ca.fmax(k * z, 0) + ca.log1p(ca.exp(-ca.fabs(k * z)))) / k
+    """log(1 + e^(k z))/k: smooth version of max(z, 0) with sharpness k."""
+    return softplus(k * z) / k
 
 
 def ib_expr(force_over_F0, breakpoint=None, slope_low=None, slope_high=None, smooth=None):

@@ -71,6 +71,7 @@ import numpy as np
 
 from .errors import ParameterError, UnknownNameError
 from .resources import load_data_toml
+from .smooth import softplus  # sp(x) = ln(1 + e^x): spec §3, §11; not a switch, smooth in both modes
 
 __all__ = ["Muscle", "FibreType", "DEFAULT_SHARPNESS", "SWITCH_SCALES", "muscle_names"]
 
@@ -246,11 +247,6 @@ class _Switches:
             return ca.fabs(x) ** p
         w = self.w(scale)
         return (x * x + w * w) ** (p / 2.0) - w ** p
-
-
-def _softplus(x):
-    """sp(x) = ln(1 + e^x), overflow-free (spec §3, §11).  Not a switch: smooth in both modes."""
-    return ca.fmax(x, 0.0) + ca.log1p(ca.exp(-ca.fabs(x)))
 
 
 def _is_numeric(v) -> bool:
@@ -471,12 +467,12 @@ class Muscle:
     def fse(self, LT):
         """Series elastic force (F0) of normalised SE length LT (L0T).  spec §3 (B1996)."""
         g = self.generic
-        return g["cT"] * g["kT"] * _softplus((LT - g["LrT"]) / g["kT"])
+        return g["cT"] * g["kT"] * softplus((LT - g["LrT"]) / g["kT"])
 
     def fpe1(self, L, V):
         """PE1 + viscosity (F0) at L (L0), V (L0/s).  spec §3 (B1996); CBL2000 via CellML."""
         g = self.generic
-        return g["c1"] * g["k1"] * _softplus((L / self.Lmax - g["Lr1"]) / g["k1"]) + g["eta"] * V
+        return g["c1"] * g["k1"] * softplus((L / self.Lmax - g["Lr1"]) / g["k1"]) + g["eta"] * V
 
     def fpe2(self, L):
         """PE2 thick-filament compression (F0, <= 0) at L (L0).  spec §3, clip as VM 3/4."""
