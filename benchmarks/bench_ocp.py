@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from armocp import ocp
+from armocp import ocp, collocation
 from armocp.arm import VirtualArm
 from armocp.errors import SolverError
 from armocp import problems
@@ -74,9 +74,9 @@ def main():
             t = time.perf_counter()
             try:
                 if name == "hold":
-                    c, s = ocp.hold_problem(B, T=0.5, N=N, ipopt=cap)
+                    c, s = collocation.hold_problem(B, T=0.5, N=N, ipopt=cap)
                 else:
-                    c, s = ocp.reach_problem(A, B, T=0.8, N=N, ipopt=cap)
+                    c, s = collocation.reach_problem(A, B, T=0.8, N=N, ipopt=cap)
                 status, iters, tip, extra = s.status, s.iterations, s.time_s, f"effort {s.objective:.4f} s"
             except SolverError as exc:
                 s = exc.result
