@@ -153,7 +153,8 @@ class PostureProblem:
 
     ``target``: ``"q"`` (joint angles are parameters) or ``"hand"`` (q are variables and the
     hand (x, z) is a parameter).  ``stability``: ``"eig2"`` (two joints) or ``"cholesky"``.
-    Parameters of the NLP: p = [target (nq or 2), k_floor (N m/rad)].
+    Parameters of the NLP: p = [target (nq or 2), hoisted target-only subexpressions, k_floor
+    (N m/rad)]; :meth:`solve` fills them.
     """
 
     def __init__(self, arm, target: str = "q", stability: str | None = None, ipopt: dict | None = None,
@@ -230,11 +231,17 @@ class PostureProblem:
         self.lbx, self.ubx = np.concatenate(lbx), np.concatenate(ubx)
         # effort: sum of squared drives; the capacity problem keeps a small effort term so
         # that its alpha (not unique at the optimum) is well defined
-        if self.maximise:
-            p, f = ptar, -kf + 1e-3 * ca.sumsqr(a)
-        else:
-            p, f = ca.vertcat(ptar, kf), ca.sumsqr(a)
-        opts = {"ipopt": dict(IPOPT_DEFAULTS, **(ipopt or {})), "print_time": False}
+        f = -kf + 1e-3 * ca.sumsqr(a) if self.maximise else ca.sumsqr(a)
+        # Everything that depends on the target alone (for a joint target: the paths' lengths,
+        # moment arms and their derivatives, the end-stop torques -- about two thirds of the
+        # constraint graph) is computed once per solve by ``self._hoist`` and enters the NLP as
+        # parameters, instead of at every IPOPT evaluation of g, its Jacobian and the
+        # Hessian (casadi.extract_parametric; the same expressions, evaluated fewer times).
+        (f, g), hsym, hval = ca.extract_parametric([f, g], ptar)
+        hsym, hval = ca.vertcat(*hsym), ca.vertcat(*hval)
+        self._hoist = ca.Function("hoist", [ptar], [hval])
+        p = ca.vertcat(ptar, hsym) if self.maximise else ca.vertcat(ptar, hsym, kf)
+        opts = {"ipopt": dict(IPOPT_DEFAULTS, **(ipopt or {})), "print_time": False, "oracle_options": {"cse": True}}
         self.solver = ca.nlpsol(f"posture_{target}", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
         self._npost = 2 * nm + self.n_q
         self._post = ca.Function("post", [ca.vertcat(a, l, qvar), ptar], [q, e["p"], e["F"], e["k"], K, e["Kx"], e["tau"], e["r"]])
@@ -273,7 +280,7 @@ class PostureProblem:
     def solve(self, target, k_floor: float, w0=None, gamma: float = 0.3) -> PostureSolution:
         arm = self.arm
         target = np.asarray(target, float).ravel()
-        p = target if self.maximise else np.concatenate([target, [k_floor]])
+        p = np.concatenate([target, np.asarray(self._hoist(target)).ravel()] + ([] if self.maximise else [[k_floor]]))
         starts = [w0]
         if w0 is None:
             # default starts: alpha = 0.3 everywhere, then 0.6 and 0.15 if IPOPT fails from it
