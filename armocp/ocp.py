@@ -284,15 +284,17 @@ class PostureProblem:
         starts = [w0]
         if w0 is None:
             # default starts: alpha = 0.3 everywhere, then 0.6 and 0.15 if IPOPT fails from it
+            # (built only when needed: each settles every fascicle by a root solve)
             q0 = target if self.target == "q" else self.ik_guess(target)
-            starts = [self.initial_guess(q0, a0) for a0 in (0.3, 0.6, 0.15)]
-        t0 = time.perf_counter()
+            starts = (self.initial_guess(q0, a0) for a0 in (0.3, 0.6, 0.15))
+        elapsed = 0.0  # s, in the IPOPT calls only (not in building the starts)
         for w0 in starts:
+            t0 = time.perf_counter()
             sol = self.solver(x0=w0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+            elapsed += time.perf_counter() - t0
             st = self.solver.stats()
             if st.get("success", False):
                 break
-        elapsed = time.perf_counter() - t0
         w = np.asarray(sol["x"]).ravel()
         g = np.asarray(sol["g"]).ravel()
         if self.maximise:
@@ -444,36 +446,52 @@ def posture_ladder(arm, q_target=None, *, hand=None, fractions=(0.2, 0.35, 0.5, 
     # least effort kept; then a backward pass restarts each rung from the next one and keeps
     # that if it is better.  This is a heuristic for the global optimum, not a proof; it
     # makes the ladder consistent (one family along it) where single starts switched.
+    # The backward pass carries down a family first found at a higher rung, so it skips
+    # rung j when rung j + 1 is (still) the optimum IPOPT reached from rung j itself: the
+    # restart would only retrace that family (on problems/stiffness_ladder.toml no such
+    # restart ever improved a rung; skipping them saves a fifth of the IPOPT iterations).
     wcap = np.concatenate([capsol.alpha, capsol.lce] + ([capsol.q] if hand is not None else []))
     prob = _problem(arm, "q" if hand is None else "hand", kw.get("stability"), kw.get("ipopt"))
     if prob.n_L:
         wcap = np.concatenate([wcap, _chol_guess(capsol.joint_stiffness, 0.0, prob)])
 
     def best(level, starts):
+        """The least-effort solution over the starts, and the objective reached from each
+        start (None where IPOPT failed)."""
         nonlocal t_ipopt
-        found, last_err = None, None
+        found, last_err, reached = None, None, []
         for w0 in starts:
             try:
                 sol = solve_posture(arm, q_target, hand=hand, stiffness=float(level), gamma=gamma, w0=w0, **kw)
             except SolverError as exc:
                 t_ipopt += exc.result.time_s
                 last_err = exc
+                reached.append(None)
                 continue
             t_ipopt += sol.time_s
+            reached.append(sol.objective)
             if found is None or sol.objective < found.objective - 1e-12 * abs(found.objective):
                 found = sol
         if found is None:
             raise last_err
-        return found
+        return found, reached
 
-    out = []
+    # from_below[j]: the start at pattern j - 1 reached pattern j (the same optimum: objective
+    # within 1e-9 relative)
+    out, from_below = [], []
     for lev in levels:
         starts = ([out[-1]._w] if out else []) + [wcap, None]
-        out.append(best(lev, starts))
+        sol, reached = best(lev, starts)
+        from_below.append(bool(out) and reached[0] is not None
+                          and reached[0] <= sol.objective + 1e-9 * abs(sol.objective))
+        out.append(sol)
     for j in range(len(out) - 2, -1, -1):
-        cand = best(levels[j], [out[j + 1]._w])
+        if from_below[j + 1]:
+            continue
+        cand, _ = best(levels[j], [out[j + 1]._w])
         if cand.objective < out[j].objective - 1e-9 * abs(out[j].objective):
             out[j] = cand
+            from_below[j] = False  # a new pattern at j: rung j - 1 is restarted from it
     return {"patterns": out, "levels": [float(v) for v in levels], "capacity": cap, "time_s": t_ipopt}
 
 
