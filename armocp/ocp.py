@@ -169,18 +169,18 @@ class PostureProblem:
             raise ParameterError(f"stability form {stability!r}; expected 'cholesky', or 'eig2' for two joints")
         self.arm, self.target, self.stability = arm, target, stability
         nq, nm = arm.nq, len(arm.muscles)
+        # the static model's own symbols and expressions (built once per arm)
         sm = static_model(arm)
-        a, l = ca.SX.sym("alpha", nm), ca.SX.sym("lce", nm)
-        ptar = ca.SX.sym("target", nq if target == "q" else 2)
+        q, a, l = sm.symbols
+        e = sm.exprs
         kf = ca.SX.sym("k_floor")
         # maximise=True: the floor is a variable and the objective is -floor (the largest
         # smallest eigenvalue the muscles can reach at this posture: the stiffness capacity)
         self.maximise = bool(maximise)
         if target == "q":
-            q, qvar = ptar, ca.SX(0, 1)
+            ptar, qvar = q, ca.SX(0, 1)
         else:
-            q = qvar = ca.SX.sym("q", nq)
-        e = sm.expressions(q, a, l)
+            ptar, qvar = ca.SX.sym("target", 2), q
         K = e["Kq"]
         groups = [("force balance", e["r"], 0.0, 0.0, "F0"),
                   ("torque balance", e["tau"], 0.0, 0.0, "N m")]
@@ -449,7 +449,7 @@ def posture_ladder(arm, q_target=None, *, hand=None, fractions=(0.2, 0.35, 0.5, 
     # The backward pass carries down a family first found at a higher rung, so it skips
     # rung j when rung j + 1 is (still) the optimum IPOPT reached from rung j itself: the
     # restart would only retrace that family (on problems/stiffness_ladder.toml no such
-    # restart ever improved a rung; skipping them saves a fifth of the IPOPT iterations).
+    # restart ever improved a rung; skipping them saves an eighth of the IPOPT iterations).
     wcap = np.concatenate([capsol.alpha, capsol.lce] + ([capsol.q] if hand is not None else []))
     prob = _problem(arm, "q" if hand is None else "hand", kw.get("stability"), kw.get("ipopt"))
     if prob.n_L:

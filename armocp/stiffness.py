@@ -71,7 +71,8 @@ class StaticModel:
     - ``endpoint(q, alpha, lce) -> (p, J, F_hand, Kx)``: hand (x, z) (m), Jacobian (m/rad),
       hand force (N), end-point stiffness (N/m)
 
-    and :meth:`expressions` for the same quantities on the caller's symbols.
+    and :meth:`expressions` for the same quantities on the caller's symbols (``exprs`` holds
+    them on the model's own ``symbols``).
     """
 
     def __init__(self, arm):
@@ -80,6 +81,9 @@ class StaticModel:
         self.nq, self.nm = nq, nm
         q, a, l = ca.SX.sym("q", nq), ca.SX.sym("alpha", nm), ca.SX.sym("lce", nm)
         e = self.expressions(q, a, l)
+        #: the symbols (q, alpha, lce) and :meth:`expressions` on them, kept so that problems on
+        #: the same quantities (the posture NLPs of armocp.ocp) need not rebuild the graph
+        self.symbols, self.exprs = (q, a, l), e
         self.residual = ca.Function("static_residual", [q, a, l], [e["r"]], ["q", "alpha", "lce"], ["r"])
         self.torque = ca.Function("static_torque", [q, a, l], [e["tau"]], ["q", "alpha", "lce"], ["tau"])
         names = ["k", "Kq", "Kq_muscle", "Kq_geometric", "Kq_limits", "F", "lmt", "R"]
