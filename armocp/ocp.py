@@ -243,6 +243,8 @@ class PostureProblem:
         p = ca.vertcat(ptar, hsym) if self.maximise else ca.vertcat(ptar, hsym, kf)
         opts = {"ipopt": dict(IPOPT_DEFAULTS, **(ipopt or {})), "print_time": False, "oracle_options": {"cse": True}}
         self.solver = ca.nlpsol(f"posture_{target}", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
+        #: IPOPT calls and iterations made with this problem so far (failed starts included)
+        self.ipopt_calls, self.ipopt_iterations = 0, 0
         self._npost = 2 * nm + self.n_q
         self._post = ca.Function("post", [ca.vertcat(a, l, qvar), ptar], [q, e["p"], e["F"], e["k"], K, e["Kx"], e["tau"], e["r"]])
         self._ee = ca.Function("fk_plane", [qvar], [e["p"]]) if target == "hand" else None
@@ -293,6 +295,8 @@ class PostureProblem:
             sol = self.solver(x0=w0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
             elapsed += time.perf_counter() - t0
             st = self.solver.stats()
+            self.ipopt_calls += 1
+            self.ipopt_iterations += int(st.get("iter_count", 0))
             if st.get("success", False):
                 break
         w = np.asarray(sol["x"]).ravel()
@@ -431,8 +435,13 @@ def posture_ladder(arm, q_target=None, *, hand=None, fractions=(0.2, 0.35, 0.5, 
     of its definition, and a fraction > 1 is an unreachable stiffness).  Pattern 0 is the
     base.  Each pattern is the best of several IPOPT starts (see the code: the problem is
     not convex).  Returns a dict with ``patterns``
-    (list of :class:`PostureSolution`), ``levels`` (N m/rad), ``capacity`` (N m/rad or None)
-    and ``time_s`` (wall time of all IPOPT calls, capacity included)."""
+    (list of :class:`PostureSolution`), ``levels`` (N m/rad), ``capacity`` (N m/rad or None),
+    ``time_s`` (wall time of all IPOPT calls, capacity included), ``ipopt_calls`` and
+    ``ipopt_iterations`` (all IPOPT calls and their iterations, capacity and discarded starts
+    included)."""
+    kind = "q" if hand is None else "hand"
+    probs = [_problem(arm, kind, kw.get("stability"), kw.get("ipopt"), maximise=m) for m in (True, False)]
+    counts0 = [(pr.ipopt_calls, pr.ipopt_iterations) for pr in probs]
     capsol = stiffness_capacity(arm, q_target, hand=hand, gamma=gamma,
                                 **{k: v for k, v in kw.items() if k in ("stability", "ipopt")})
     cap = capsol.k_floor
@@ -451,7 +460,7 @@ def posture_ladder(arm, q_target=None, *, hand=None, fractions=(0.2, 0.35, 0.5, 
     # restart would only retrace that family (on problems/stiffness_ladder.toml no such
     # restart ever improved a rung; skipping them saves an eighth of the IPOPT iterations).
     wcap = np.concatenate([capsol.alpha, capsol.lce] + ([capsol.q] if hand is not None else []))
-    prob = _problem(arm, "q" if hand is None else "hand", kw.get("stability"), kw.get("ipopt"))
+    prob = probs[1]
     if prob.n_L:
         wcap = np.concatenate([wcap, _chol_guess(capsol.joint_stiffness, 0.0, prob)])
 
@@ -492,7 +501,10 @@ def posture_ladder(arm, q_target=None, *, hand=None, fractions=(0.2, 0.35, 0.5, 
         if cand.objective < out[j].objective - 1e-9 * abs(out[j].objective):
             out[j] = cand
             from_below[j] = False  # a new pattern at j: rung j - 1 is restarted from it
-    return {"patterns": out, "levels": [float(v) for v in levels], "capacity": cap, "time_s": t_ipopt}
+    calls = sum(pr.ipopt_calls - c for pr, (c, _) in zip(probs, counts0))
+    iters = sum(pr.ipopt_iterations - i for pr, (_, i) in zip(probs, counts0))
+    return {"patterns": out, "levels": [float(v) for v in levels], "capacity": cap, "time_s": t_ipopt,
+            "ipopt_calls": calls, "ipopt_iterations": iters}
 
 
 def hold_check(sol: PostureSolution, dq=(0.035, -0.035), t_end: float = 10.0, dt: float = 0.01, arm=None,

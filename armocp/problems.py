@@ -196,4 +196,6 @@ def solve_ladders(problem, check: bool = True, progress: bool = False) -> dict:
         ladders[n] = lad
     wall = time.perf_counter() - t0
     ipopt = sum(lad["time_s"] for lad in ladders.values())
-    return {"arm": arm, "ladders": ladders, "timing": {"wall_s": wall, "ipopt_s": ipopt}}
+    return {"arm": arm, "ladders": ladders,
+            "timing": {"wall_s": wall, "ipopt_s": ipopt, "ipopt_calls": sum(lad["ipopt_calls"] for lad in ladders.values()),
+                       "ipopt_iterations": sum(lad["ipopt_iterations"] for lad in ladders.values())}}

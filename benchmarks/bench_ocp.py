@@ -57,9 +57,11 @@ def main():
     wall = time.perf_counter() - t
     n = sum(len(lad["patterns"]) for lad in solved["ladders"].values())
     its = [p.iterations for lad in solved["ladders"].values() for p in lad["patterns"]]
-    print(f"ladder: {n} patterns + 3 capacities: IPOPT {solved['timing']['ipopt_s']:.2f} s, wall {wall:.2f} s "
-          f"(includes settled-state root solves for the guesses), iterations per pattern "
-          f"median {int(np.median(its))}, max {max(its)}")
+    tm = solved["timing"]
+    print(f"ladder: {n} patterns + 3 capacities: IPOPT {tm['ipopt_s']:.2f} s, wall {wall:.2f} s "
+          f"(includes the NLP builds and settled-state root solves for the guesses); {tm['ipopt_calls']} IPOPT calls, "
+          f"{tm['ipopt_iterations']} iterations in all ({1000 * tm['ipopt_s'] / tm['ipopt_iterations']:.2f} ms each); "
+          f"iterations per kept pattern median {int(np.median(its))}, max {max(its)}")
     for name, lad in solved["ladders"].items():
         e = [p.eig[0] for p in lad["patterns"]]
         print(f"  {name}: capacity {lad['capacity']:.2f} N m/rad, lambda_min {np.round(e, 2).tolist()}")
