@@ -39,7 +39,14 @@ requirement of the stiffness ladder (a floor on the smallest eigenvalue: the arm
 displacement in every direction at least that much).
 
 IPOPT gets exact first and second derivatives from CasADi; the NLP is built once per arm and
-target kind and reused with the target and floor as parameters.  A solve that does not end
+target kind and reused with the target and floor as parameters.  What depends on the target
+alone (for a joint target: path lengths, moment arms and their derivatives, end-stop torques)
+is evaluated once per solve and passed as parameters, and the graph is reduced by common
+subexpression elimination, so IPOPT's evaluations (the exact Hessian above all) cost about half
+of what they would.  (Checked and not used: JIT-compiling the evaluations makes the Hessian
+3x faster but costs ~12 s of C compilation per NLP; lifting the entries of K_q to variables
+gives a sparser Hessian but leads IPOPT to the other, costlier, local family at position B
+of the ladder.)  A solve that does not end
 with a point satisfying every constraint raises :class:`~armocp.errors.SolverError` whose
 message gives IPOPT's status and the violated constraints; the flagged
 :class:`PostureSolution` is attached as ``error.result``.  Nothing else is returned silently.
