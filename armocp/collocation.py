@@ -1,4 +1,56 @@
-"""Direct collocation of the virtual arm's optimal-control problems (IPOPT, MUMPS)."""
+"""Direct collocation of the virtual arm's optimal-control problems (IPOPT, MUMPS).
+
+Transcription (:class:`Collocation`)
+------------------------------------
+``N`` equal intervals on [0, T]; on each a polynomial of degree ``d`` through the points of
+``casadi.collocation_points(d, scheme)``: ``"radau"`` (Radau IIA, the default: stiffly
+accurate and L-stable, which the Virtual Muscle's fascicle-mass mode -- eigenvalues to
+-2.6e5 /s -- needs) or ``"legendre"``.  Controls: alpha per interval, piecewise constant in
+[0, 1] -- the zero-order hold the integrator uses, so that a plan can be re-simulated
+exactly as planned (:meth:`OCPSolution.resimulate`).
+
+States: joint angles and speeds and every muscle state (fascicle length and speed, the
+rise/fall filters of every motor unit, yield, sag).  The spindles and GTOs are left out:
+they observe the fascicles and tendons but do not act on the mechanics in these open-loop
+problems (checked symbolically at build time); the afferents come from re-simulation.
+Every state has a box bound inside the model's physical domain (fascicle length, filter
+frequencies in [0, 2.5] f0.5 above VM's fmax = 2, yield and sag around their targets,
+fascicle speed within the fibres' Vmax, joint range, joint speed): IPOPT's iterates then
+stay where the model is defined, which is what made the difference between stalling and
+converging in our measurements.
+
+Dynamics are the arm's own ``f(x, u)`` -- one SX graph mapped over all collocation points,
+the mesh algebra as products with constant sparse matrices.  The fascicle-speed defects are
+divided by F0/(m_eff L0): they become the muscle-mass force balance in implicit form,
+(m_eff L0/F0) dV/dt = F_SE - F_CE, in F0, instead of rows with coefficients ~1e5.
+
+Objectives: ``"effort"`` -- the integral of sum alpha^2 (s); ``"deviation"`` -- the integral
+of sum (alpha - alpha_ref)^2 from a reference pattern (a static solution's), the least
+*extra* drive.
+
+Smoothness: IPOPT needs the smooth arm (``VirtualArm(..., smooth=k)``).  With the default
+sharpness of the posture problems (k = 100) even a single muscle's force-change problem does
+not converge (1000 iterations); at k = 20 it converges in 54.  :data:`SHARPNESS` = 20 is
+therefore the sharpness the problems here are built and re-simulated with.
+
+Problems: :func:`hold_problem` (return to a static posture after a perturbation, then hold
+it; least extra drive over the static pattern) and :func:`reach_problem` (point-to-point,
+least effort).  A solve that does not succeed raises :class:`~armocp.errors.SolverError`
+naming IPOPT's status and the largest violated constraint group; the flagged solution is
+``error.result``.
+
+Status (measured on the 2-core machine, va6, sharpness 20; see ``benchmarks/bench_ocp.py``)
+-------------------------------------------------------------------------------------------
+Not yet a validated tool for fine meshes.  The hold converges from the static guess at 10
+intervals (33 iterations, ~16 s) and did not converge within 20 min at 50.  The reach A -> B
+converges at 10 intervals with the ``"deviation"`` objective (253 iterations, ~100 s) but
+its re-simulation leaves the plan by 49 mm (80 ms intervals cannot carry the activation
+dynamics); with ``"effort"`` it stalls at 25 intervals (barrier parameter stuck, Hessian
+regularisation 1e8-1e14).  Costs per iteration: ~1.9 ms per collocation point for the
+Hessian of the interpreted SX graph, and the KKT factorisation grows with (states x points
+per interval)^3 per interval (~0.1 s at 10 intervals).  See the issue-7 notes for the
+diagnosis and what was tried.
+"""
 
 from __future__ import annotations
 
@@ -12,22 +64,27 @@ import numpy as np
 from .errors import ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
 
-__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem"]
+__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "SHARPNESS"]
 
+#: sharpness of the smoothed switches the collocation problems are posed with (see above)
+SHARPNESS = 20.0
+#: bounds per kind of state (units of the state: f0.5, 1, L0/s, rad/s); lengths and angles
+#: come from LCE_BOUNDS and the joint ranges
+STATE_BOUNDS = {"fint": (0.0, 2.5), "feff": (0.0, 2.5), "Y": (0.0, 1.05), "sag": (0.5, 2.0),
+                "Vce": (-10.0, 10.0), "qdot": (-20.0, 20.0)}
+IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print_level": 0,
+                  "linear_solver": "mumps", "sb": "yes", "mu_strategy": "adaptive"}
 
-# ======================================================================================
-# direct collocation
-# ======================================================================================
 
 @dataclass
 class OCPSolution:
     """Result of a :class:`Collocation` solve (SI units).
 
-    ``t`` mesh times (s, N+1), ``x`` the optimised mechanical and muscle states at the mesh
-    points (N+1 x n, names ``x_names``), ``alpha`` piecewise-constant drives (N x n_muscles,
-    held on [t_k, t_k+1)), ``hand`` (N+1 x 2, (x, z) m), ``status``, ``success``,
-    ``iterations``, ``time_s`` (IPOPT wall time), ``objective`` (integral of sum alpha^2, s),
-    ``max_defect`` (largest collocation residual at the solution), ``n_variables``."""
+    ``t`` mesh times (s, N+1), ``x`` the states at the mesh points (N+1 x n, names
+    ``x_names``), ``alpha`` the piecewise-constant drives (N x n_muscles, held on
+    [t_k, t_k+1)), ``hand`` (N+1 x 2: hand (x, z) in m), ``status`` (IPOPT's), ``success``,
+    ``iterations``, ``time_s`` (IPOPT wall time incl. function evaluations), ``objective``
+    (s), ``max_defect`` (largest scaled collocation residual), ``n_variables``."""
 
     colloc: object = field(repr=False)
     t: np.ndarray
@@ -42,60 +99,58 @@ class OCPSolution:
     max_defect: float
     n_variables: int
     x_names: list = field(default_factory=list)
+    w: np.ndarray = field(default=None, repr=False)
 
-    def resimulate(self, gamma: float = 0.3, dt_out=None, rtol: float = 1e-8, atol: float = 1e-10):
-        """Forward-simulate the whole arm (spindles included) with CVODES from the problem's
-        initial state under these piecewise-constant drives; returns the SimResult on the mesh."""
+    def __getitem__(self, name: str) -> np.ndarray:
+        """A state at the mesh points by name, e.g. ``sol["elbow.q"]`` (rad)."""
+        return self.x[:, self.x_names.index(name)]
+
+    def resimulate(self, gamma: float = 0.3, rtol: float = 1e-8, atol: float = 1e-10):
+        """Forward-simulate the whole arm (spindles and GTOs included) with CVODES from the
+        problem's initial state under the planned piecewise-constant drives, sampled on the
+        mesh; returns the :class:`~armocp.simulate.SimResult`."""
         from .simulate import simulate
 
         c = self.colloc
         arm = c.arm
         U = [arm.inputs(np.clip(a, 0, 1), gamma, gamma) for a in self.alpha]
         U.append(U[-1])
-        t = self.t
 
-        def u_of(tt):
-            k = min(int(np.searchsorted(t, tt + 1e-12, side="right")) - 1, len(U) - 1)
-            return U[k]
-        x0 = c.full_state(self.x[0], gamma)
-        return simulate(arm, float(t[-1]), u=u_of, x0=x0, t_grid=t, rtol=rtol, atol=atol)
+        def u_of(tt):   # the drive of the interval that starts at or before tt
+            return U[min(int(np.searchsorted(self.t, tt + 1e-12, side="right")) - 1, len(U) - 1)]
+        return simulate(arm, float(self.t[-1]), u=u_of, x0=c.full_state(self.x[0], gamma), t_grid=self.t,
+                        rtol=rtol, atol=atol)
+
+    def hand_error(self, sim=None) -> np.ndarray:
+        """Distance (m) between the planned hand path and a re-simulation's, per mesh point."""
+        sim = self.resimulate() if sim is None else sim
+        return np.hypot(sim["hand.x"] - self.hand[:, 0], sim["hand.z"] - self.hand[:, 1])
 
 
 class Collocation:
-    """Direct collocation of the arm's optimal-control problems for IPOPT (MUMPS).
+    """Direct collocation of the arm (see the module docstring).
 
-    Mesh of ``N`` equal intervals on [0, T]; on each, a polynomial of degree ``degree`` through
-    the collocation points of ``scheme`` (``"radau"``: Radau IIA, stiffly accurate and
-    L-stable -- the default, since the fascicle-mass mode of the Virtual Muscle is stiff;
-    or ``"legendre"``; points from ``casadi.collocation_points``).  Controls: alpha per
-    interval (piecewise constant, bounds [0, 1]), the zero-order hold the integrator uses,
-    so a solution can be re-simulated exactly as planned.
-
-    States: the joint angles and speeds and every muscle state (fascicle length and speed,
-    activation filters, yield, sag).  The spindles are left out: in these open-loop
-    problems they observe the fascicles but do not act on the mechanics, so they add 8
-    states per muscle and nothing to the problem; the afferents are recovered by
-    re-simulation (:meth:`OCPSolution.resimulate`).
-
-    Dynamics: the arm's own ``f(x, u)`` (one SX graph, evaluated at all collocation points
-    through ``Function.map``, and the mesh algebra as products with constant sparse
-    matrices, so that the NLP is a few MX nodes), explicit in the skeleton (the two-joint
-    ABA is a 2 x 2 solve and well conditioned).  The fascicle-speed rows are scaled into
-    the implicit force-balance form of the muscle-mass equation (see :meth:`_scale`);
-    continuity and boundary rows stay in state units.  The objective is the effort
-    integral of sum alpha^2 (s).  Not yet reliable: see the module docstring.
+    ``Collocation(arm, N, T, degree=3, scheme="radau", objective="effort", ipopt=None)``:
+    ``N`` intervals (integer >= 2) on [0, T] (T in s).  The NLP is built once; :meth:`solve`
+    takes the initial state, the target posture and (for ``"deviation"``) the reference
+    pattern as parameters.
     """
 
-    def __init__(self, arm, N: int, T: float, degree: int = 3, scheme: str = "radau", ipopt: dict | None = None):
+    def __init__(self, arm, N: int, T: float, degree: int = 3, scheme: str = "radau", objective: str = "effort",
+                 ipopt: dict | None = None):
         if arm.massless:
-            raise ParameterError("collocation is built for the mass-model arm (massless=False)")
-        if not (isinstance(N, int) and N >= 2):
+            raise ParameterError("collocation is built for the mass-model arm (VirtualArm(massless=False))")
+        if isinstance(N, bool) or not isinstance(N, int) or N < 2:
             raise ParameterError(f"N = {N!r} intervals; expected an integer >= 2")
-        if not (T > 0 and math.isfinite(T)):
-            raise ParameterError(f"T = {T!r} s; expected a positive duration")
+        if not (isinstance(T, (int, float)) and math.isfinite(T) and T > 0):
+            raise ParameterError(f"T = {T!r} s; expected a positive, finite duration")
+        if isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 9:
+            raise ParameterError(f"degree = {degree!r}; expected an integer in 1..9")
         if scheme not in ("radau", "legendre"):
             raise ParameterError(f"scheme {scheme!r}; expected 'radau' or 'legendre'")
-        self.arm, self.N, self.T, self.d, self.scheme = arm, N, float(T), int(degree), scheme
+        if objective not in ("effort", "deviation"):
+            raise ParameterError(f"objective {objective!r}; expected 'effort' or 'deviation'")
+        self.arm, self.N, self.T, self.d, self.scheme, self.objective = arm, N, float(T), degree, scheme, objective
         nm = len(arm.muscles)
         idx = list(range(2 * arm.nq))
         for m in arm.muscles:
@@ -106,44 +161,45 @@ class Collocation:
         self.nx, self.nm = len(idx), nm
         x, u = arm.dae["x"], arm.dae["p"]
         ode = arm.dae["ode"][idx]
-        xr = ca.vertcat(*[x[i] for i in idx])
-        # the kept rows depend on the kept states and alpha only (spindles: observers)
-        other = ca.vertcat(*[x[i] for i in range(arm.nx) if i not in set(idx)], u[nm:])
-        if ca.depends_on(ode, other):
+        kept = set(idx)
+        observers = ca.vertcat(*[x[i] for i in range(arm.nx) if i not in kept], u[nm:])
+        if ca.depends_on(ode, observers):
             raise ParameterError("the arm's mechanics depend on spindle states or gamma; collocation assumes not")
-        self.f = ca.Function("f_red", [xr, u[:nm]], [ode], ["x", "alpha"], ["xdot"])
-        sk = arm.skeleton
+        self.f = ca.Function("f_mech", [ca.vertcat(*[x[i] for i in idx]), u[:nm]], [ode], ["x", "alpha"], ["xdot"])
         qs = ca.SX.sym("q", arm.nq)
-        p3 = sk.frame_position("hand")(qs)
+        p3 = arm.skeleton.frame_position("hand")(qs)
         self.hand_fn = ca.Function("hand", [qs], [ca.vertcat(p3[0], p3[2])])
-        self._build(ipopt)
+        self._build(dict(IPOPT_DEFAULTS, **(ipopt or {})))
 
     # ------------------------------------------------------------------ NLP
+    def _basis(self):
+        tau = [0.0] + list(ca.collocation_points(self.d, self.scheme))
+        n = self.d + 1
+        C = np.zeros((n, n))   # C[r, j]: derivative of Lagrange basis r at point j (per unit tau)
+        D = np.zeros(n)        # value of basis r at tau = 1 (end of interval)
+        for r in range(n):
+            p = np.poly1d([1.0])
+            for s in range(n):
+                if s != r:
+                    p *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
+            D[r] = p(1.0)
+            dp = np.polyder(p)
+            for j in range(n):
+                C[r, j] = dp(tau[j])
+        return np.array(tau), C, D
+
     def _build(self, ipopt):
         N, d, nx, nm, arm = self.N, self.d, self.nx, self.nm, self.arm
-        tau = [0.0] + list(ca.collocation_points(d, self.scheme))
-        C = np.zeros((d + 1, d + 1))   # C[r, j]: derivative of basis r at point j
-        D = np.zeros(d + 1)            # continuity: end of interval = sum D[r] Z_r
-        for r in range(d + 1):
-            coeff = np.poly1d([1.0])
-            for s in range(d + 1):
-                if s != r:
-                    coeff *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
-            D[r] = coeff(1.0)
-            dcoeff = np.polyder(coeff)
-            for j in range(d + 1):
-                C[r, j] = dcoeff(tau[j])
-        self.tau = np.array(tau)
-        h = self.T / N
-        self.h = h
+        self.tau, C, D = self._basis()
+        h = self.h = self.T / N
         X = ca.MX.sym("X", nx, N + 1)          # mesh points
         Z = ca.MX.sym("Z", nx, N * d)          # collocation points, interval-major
         U = ca.MX.sym("U", nm, N)
-        P = ca.MX.sym("P", nx + arm.nq + arm.nq)   # x0, q_final, qdot_final
-        x0p, qf, vf = P[:nx], P[nx:nx + arm.nq], P[nx + arm.nq:]
-        scale = ca.DM(self._scale())
-        # whole-mesh linear algebra with constant sparse matrices (a handful of MX nodes, so
-        # that CasADi differentiates one mapped call of f rather than N*d slices):
+        P = ca.MX.sym("P", nx + 2 * arm.nq + nm)   # x0, q_final, qdot_final, alpha_ref
+        x0p, qf = P[:nx], P[nx:nx + arm.nq]
+        vf, aref = P[nx + arm.nq:nx + 2 * arm.nq], P[nx + 2 * arm.nq:]
+        # the whole mesh's algebra as a few products with constant sparse matrices (a
+        # handful of MX nodes: CasADi differentiates one mapped call of f, not N*d slices).
         # W = [X_0 Z_0,1..Z_0,d  X_1 Z_1,1 ...] (nx x N(d+1))
         E0 = np.zeros((N, N * (d + 1)))
         E1 = np.zeros((N * d, N * (d + 1)))
@@ -153,45 +209,35 @@ class Collocation:
             for j in range(d):
                 E1[k * d + j, k * (d + 1) + 1 + j] = 1.0
                 Er[k, k * d + j] = 1.0
-        W = ca.mtimes(X[:, :N], ca.sparsify(ca.DM(E0))) + ca.mtimes(Z, ca.sparsify(ca.DM(E1)))
-        Cbig = ca.sparsify(ca.DM(np.kron(np.eye(N), C[:, 1:])))      # derivative at the points
-        Dbig = ca.sparsify(ca.DM(np.kron(np.eye(N), D.reshape(-1, 1))))  # interval end values
-        Urep = ca.mtimes(U, ca.sparsify(ca.DM(Er)))                    # alpha at every point
+        sp = lambda a: ca.sparsify(ca.DM(a))  # noqa: E731
+        W = ca.mtimes(X[:, :N], sp(E0)) + ca.mtimes(Z, sp(E1))
+        Urep = ca.mtimes(U, sp(Er))                                  # alpha at every point
         F = self.f.map(N * d, "serial")(Z, Urep)
-        coll = (ca.mtimes(W, Cbig) - h * F) / (h * ca.repmat(scale, 1, N * d))
-        cont = ca.mtimes(W, Dbig) - X[:, 1:]   # continuity and initial rows are in state units
-        dvec = ca.vertcat(ca.vec(coll), ca.vec(cont))
-        g = [dvec, X[:, 0] - x0p, X[:arm.nq, N] - qf, X[arm.nq:2 * arm.nq, N] - vf]
-        self.n_defects = dvec.numel()
-        gall = ca.vertcat(*g)
+        scale = ca.repmat(ca.DM(self._row_scale()), 1, N * d)
+        coll = (ca.mtimes(W, sp(np.kron(np.eye(N), C[:, 1:]))) - h * F) / (h * scale)
+        cont = ca.mtimes(W, sp(np.kron(np.eye(N), D.reshape(-1, 1)))) - X[:, 1:]
+        self.groups = [("collocation defects", ca.vec(coll)), ("continuity", ca.vec(cont)),
+                       ("initial state", X[:, 0] - x0p), ("final joint angles (rad)", X[:arm.nq, N] - qf),
+                       ("final joint speeds (rad/s)", X[arm.nq:2 * arm.nq, N] - vf)]
+        g = ca.vertcat(*[e for _, e in self.groups])
+        self.group_sizes = [e.numel() for _, e in self.groups]
         w = ca.vertcat(ca.vec(X), ca.vec(Z), ca.vec(U))
-        J = h * ca.sumsqr(U)
-        opts = {"ipopt": dict({"tol": 1e-8, "constr_viol_tol": 1e-10, "max_iter": 1000, "print_level": 0,
-                               "linear_solver": "mumps", "sb": "yes", "mu_strategy": "adaptive"}, **(ipopt or {})),
-                "print_time": False}
+        dev = U - ca.repmat(aref, 1, N) if self.objective == "deviation" else U
+        J = h * ca.sumsqr(dev)
         t0 = time.perf_counter()
-        self.solver = ca.nlpsol("collocation", "ipopt", {"x": w, "p": P, "f": J, "g": gall}, opts)
+        self.solver = ca.nlpsol("collocation", "ipopt", {"x": w, "p": P, "f": J, "g": g},
+                                {"ipopt": ipopt, "print_time": False})
         self.build_time_s = time.perf_counter() - t0
-        self.nw = w.numel()
-        self.lbg = np.zeros(gall.numel())
-        self.ubg = np.zeros(gall.numel())
-        # bounds: alpha in [0, 1]; fascicle lengths in the modelled range; joints in range
-        lo_x = np.full(nx, -np.inf)
-        hi_x = np.full(nx, np.inf)
-        for k, n in enumerate(self.x_names):
-            if n.endswith(".Lce"):
-                lo_x[k], hi_x[k] = LCE_BOUNDS
-        lo_x[:arm.nq], hi_x[:arm.nq] = arm.skeleton.lower, arm.skeleton.upper
-        self.lbw = np.concatenate([np.tile(lo_x, N + 1), np.tile(lo_x, N * d), np.zeros(nm * N)])
-        self.ubw = np.concatenate([np.tile(hi_x, N + 1), np.tile(hi_x, N * d), np.ones(nm * N)])
+        self.nw, self.ng = w.numel(), g.numel()
+        lo, hi = self.state_bounds()
+        self.lbw = np.concatenate([np.tile(lo, N + 1 + N * d), np.zeros(nm * N)])
+        self.ubw = np.concatenate([np.tile(hi, N + 1 + N * d), np.ones(nm * N)])
         self._split = ca.Function("split", [w], [X, Z, U])
-        self._g = ca.Function("g", [w, P], [dvec])
+        self._g = ca.Function("g", [w, P], [g])
 
-    def _scale(self):
-        # Row scale of each state's defect (its derivative's natural size).  The fascicle
-        # speed row is divided by F0/(m_eff L0) (L0/s^2 per F0): it becomes the mass model's
-        # force balance in implicit form, (m_eff L0/F0) dVce/dt - (F_SE - F_CE) = 0, in F0
-        # -- the stiff fascicle-mass equation with O(1) coefficients instead of ~1e5.
+    def _row_scale(self):
+        # divide each fascicle-speed defect by F0/(m_eff L0) (L0/s^2 per F0): the stiff
+        # muscle-mass equation becomes its force balance in F0 with O(1) coefficients
         s = np.ones(self.nx)
         for k, n in enumerate(self.x_names):
             if n.endswith(".Vce"):
@@ -199,91 +245,192 @@ class Collocation:
                 s[k] = mus.F0 / (mus.m_eff * mus.L0)
         return s
 
+    def state_bounds(self):
+        """Lower and upper bound of every collocation state (``x_names``; their units)."""
+        lo, hi = np.full(self.nx, -np.inf), np.full(self.nx, np.inf)
+        for k, n in enumerate(self.x_names):
+            kind = n.rsplit(".", 1)[1]
+            if kind == "Lce":
+                lo[k], hi[k] = LCE_BOUNDS
+            elif kind in STATE_BOUNDS:
+                lo[k], hi[k] = STATE_BOUNDS[kind]
+        nq = self.arm.nq
+        lo[:nq], hi[:nq] = self.arm.skeleton.lower, self.arm.skeleton.upper
+        return lo, hi
+
     # ------------------------------------------------------------------ helpers
     def reduce(self, x_full) -> np.ndarray:
-        """The collocation state (mechanics + muscles) of a full arm state."""
+        """The collocation state (mechanics and muscles) of a full arm state."""
         return np.asarray(x_full, float)[self.idx]
 
     def full_state(self, xr, gamma: float = 0.3) -> np.ndarray:
-        """A full arm state from a collocation state, spindles settled at its fascicle lengths."""
+        """A full arm state from a collocation state, spindles settled at its fascicle
+        lengths for gamma_stat = gamma_dyn = ``gamma`` (dimensionless)."""
         arm = self.arm
         x = np.zeros(arm.nx)
         x[self.idx] = xr
         for m in arm.muscles:
-            L = x[arm._mslice[m]][0]
-            x[arm._sslice[m]] = np.asarray(arm.spindle.settled_state_fun([L, gamma, gamma])).ravel()
+            x[arm._sslice[m]] = np.asarray(arm.spindle.settled_state_fun([x[arm._mslice[m]][0], gamma, gamma])).ravel()
         return x
 
-    def guess(self, x_start, x_end, a_start, a_end) -> np.ndarray:
-        """Initial guess: states and drives interpolated linearly in time between two
-        (static) solutions; equal ends give a constant guess."""
-        N, d = self.N, self.d
-        ts = np.linspace(0, 1, N + 1)
-        tz = np.array([(k + self.tau[j]) / N for k in range(N) for j in range(1, d + 1)])
-        xs, xe = np.asarray(x_start, float), np.asarray(x_end, float)
-        X = np.outer(xs, 1 - ts) + np.outer(xe, ts)
-        Z = np.outer(xs, 1 - tz) + np.outer(xe, tz)
-        tu = (np.arange(N) + 0.5) / N
-        U = np.outer(np.asarray(a_start, float), 1 - tu) + np.outer(np.asarray(a_end, float), tu)
-        return np.concatenate([X.ravel(order="F"), Z.ravel(order="F"), np.clip(U, 0, 1).ravel(order="F")])
+    def times(self):
+        """Mesh times (N+1) and collocation-point times (N*d), s."""
+        tz = np.array([(k + self.tau[j]) * self.h for k in range(self.N) for j in range(1, self.d + 1)])
+        return np.linspace(0.0, self.T, self.N + 1), tz
 
-    def solve(self, x0, q_final, qdot_final=None, w0=None) -> OCPSolution:
-        """Solve from the collocation state ``x0`` to joint angles ``q_final`` (rad) at rest
-        (or ``qdot_final`` rad/s) at T.  Raises SolverError (with ``.result``) if IPOPT fails."""
+    def pack(self, X, Z, U) -> np.ndarray:
+        """The NLP vector from states at the mesh (nx x N+1) and collocation points
+        (nx x N*d) and drives (n_muscles x N)."""
+        return np.concatenate([np.asarray(X, float).ravel(order="F"), np.asarray(Z, float).ravel(order="F"),
+                               np.clip(np.asarray(U, float), 0, 1).ravel(order="F")])
+
+    def guess_constant(self, x, alpha) -> np.ndarray:
+        """Initial guess: one state (collocation layout) and one pattern for the whole mesh."""
+        N, d = self.N, self.d
+        x = np.asarray(x, float)
+        return self.pack(np.tile(x[:, None], (1, N + 1)), np.tile(x[:, None], (1, N * d)),
+                         np.tile(np.asarray(alpha, float)[:, None], (1, N)))
+
+    def guess_transition(self, start: PostureSolution, end: PostureSolution) -> np.ndarray:
+        """Initial guess between two static solutions: joint angles along a minimum-jerk
+        path (with its speeds), drives blended along the same profile, and every muscle
+        settled at each point for the blended drive -- close to consistent with the
+        dynamics, unlike a straight interpolation of all states."""
+        arm, T = self.arm, self.T
+
+        def at(tn):
+            s = 10 * tn ** 3 - 15 * tn ** 4 + 6 * tn ** 5
+            ds = (30 * tn ** 2 - 60 * tn ** 3 + 30 * tn ** 4) / T
+            al = np.clip(start.alpha + s * (end.alpha - start.alpha), 0, 1)
+            q = start.q + s * (end.q - start.q)
+            x = self.reduce(arm.steady_state(q, al, start.gamma, start.gamma))
+            x[arm.nq:2 * arm.nq] = ds * (end.q - start.q)
+            return x, al
+        tm, tz = self.times()
+        X = np.array([at(t / T)[0] for t in tm]).T
+        Z = np.array([at(t / T)[0] for t in tz]).T
+        U = np.array([at((k + 0.5) / self.N)[1] for k in range(self.N)]).T
+        return self.pack(X, Z, U)
+
+    def guess_from(self, sol: "OCPSolution") -> np.ndarray:
+        """Initial guess from another mesh's solution (mesh refinement): states
+        interpolated linearly in time through its mesh and collocation points, drives
+        sampled from its zero-order hold at each new interval's midpoint."""
+        if sol.colloc.arm is not self.arm or abs(sol.colloc.T - self.T) > 1e-12:
+            raise ParameterError("guess_from needs a solution of the same arm and duration T")
+        old = sol.colloc
+        X, Z, _ = (np.asarray(v) for v in old._split(sol.w))
+        tm, tz = old.times()
+        order = np.argsort(np.concatenate([tm, tz]), kind="stable")
+        ts = np.concatenate([tm, tz])[order]
+        xs = np.concatenate([X, Z], axis=1)[:, order]
+        ts, keep = np.unique(ts, return_index=True)
+        xs = xs[:, keep]
+        nm, nz = self.times()
+        interp = lambda t: np.array([np.interp(t, ts, row) for row in xs])  # noqa: E731
+        mid = (np.arange(self.N) + 0.5) * self.h
+        k = np.minimum((mid / old.h).astype(int), old.N - 1)
+        return self.pack(interp(nm), interp(nz), sol.alpha[k].T)
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, x0, q_final, qdot_final=None, *, alpha_ref=None, w0=None) -> OCPSolution:
+        """From the collocation state ``x0`` to joint angles ``q_final`` (rad) with speeds
+        ``qdot_final`` (rad/s, default at rest) at T.  ``alpha_ref``: the reference pattern
+        of the ``"deviation"`` objective.  ``w0``: initial guess (default: x0 and alpha_ref
+        or 0.3 held constant).  Raises SolverError (with ``.result``) unless IPOPT succeeds."""
         arm = self.arm
         x0 = np.asarray(x0, float).ravel()
-        if x0.shape != (self.nx,):
-            raise ParameterError(f"x0 has {x0.size} values; expected {self.nx} (Collocation.x_names)")
+        if x0.shape != (self.nx,) or not np.all(np.isfinite(x0)):
+            raise ParameterError(f"x0 has {x0.size} values (or non-finite ones); expected {self.nx} finite values "
+                                 f"in the order of Collocation.x_names")
         qf = np.asarray(q_final, float).ravel()
         vf = np.zeros(arm.nq) if qdot_final is None else np.asarray(qdot_final, float).ravel()
-        p = np.concatenate([x0, qf, vf])
+        for what, v in (("q_final (rad)", qf), ("qdot_final (rad/s)", vf)):
+            if v.shape != (arm.nq,) or not np.all(np.isfinite(v)):
+                raise ParameterError(f"{what} = {v.tolist()}; expected {arm.nq} finite values for {arm.joints}")
+        bad = (qf < arm.skeleton.lower) | (qf > arm.skeleton.upper)
+        if bad.any():
+            j = int(np.argmax(bad))
+            raise ParameterError(f"final {arm.joints[j]} angle {math.degrees(qf[j]):.1f} deg is outside the joint range "
+                                 f"[{math.degrees(arm.skeleton.lower[j]):.1f}, {math.degrees(arm.skeleton.upper[j]):.1f}] deg")
+        if self.objective == "deviation":
+            if alpha_ref is None:
+                raise ParameterError("the 'deviation' objective needs alpha_ref (one drive in [0, 1] per muscle)")
+        aref = np.zeros(self.nm) if alpha_ref is None else np.asarray(alpha_ref, float).ravel()
+        if aref.shape != (self.nm,) or not np.all((aref >= 0) & (aref <= 1)):
+            raise ParameterError(f"alpha_ref = {aref.tolist()}; expected {self.nm} values in [0, 1] for {arm.muscles}")
+        p = np.concatenate([x0, qf, vf, aref])
         if w0 is None:
-            w0 = self.guess(x0, x0, np.full(self.nm, 0.3), np.full(self.nm, 0.3))
+            w0 = self.guess_constant(x0, aref if alpha_ref is not None else np.full(self.nm, 0.3))
         t0 = time.perf_counter()
-        sol = self.solver(x0=w0, p=p, lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+        sol = self.solver(x0=w0, p=p, lbx=self.lbw, ubx=self.ubw, lbg=0.0, ubg=0.0)
         elapsed = time.perf_counter() - t0
         st = self.solver.stats()
         w = np.asarray(sol["x"]).ravel()
-        X, Z, U = (np.asarray(v) for v in self._split(w))
-        defect = float(np.max(np.abs(np.asarray(self._g(w, p)))))
-        g = np.asarray(sol["g"]).ravel()
-        viol = float(np.max(np.abs(g)))
-        t = np.linspace(0, self.T, self.N + 1)
-        hand = np.asarray(self.hand_fn.map(self.N + 1)(X[:arm.nq])).T
+        X, _, U = (np.asarray(v) for v in self._split(w))
+        g = np.abs(np.asarray(self._g(w, p)).ravel())
+        worst, k0 = [], 0
+        for (name, _), n in zip(self.groups, self.group_sizes):
+            worst.append((float(g[k0:k0 + n].max()) if n else 0.0, name))
+            k0 += n
+        viol = max(v for v, _ in worst)
         status = st.get("return_status", "unknown")
-        success = bool(st.get("success", False)) and viol < 1e-6
-        res = OCPSolution(self, t, X.T, U.T, hand, status, success, int(st.get("iter_count", -1)), elapsed,
-                          float(sol["f"]), defect, self.nw, list(self.x_names))
-        res._w = w
+        success = bool(st.get("success", False)) and viol <= 1e-6
+        res = OCPSolution(self, np.linspace(0, self.T, self.N + 1), X.T, U.T,
+                          np.asarray(self.hand_fn.map(self.N + 1)(X[:arm.nq])).T, status, success,
+                          int(st.get("iter_count", -1)), elapsed, float(sol["f"]), worst[0][0], self.nw,
+                          list(self.x_names), w)
         if not success:
+            v, name = max(worst)
             err = SolverError(f"collocation problem not solved: IPOPT status {status!r} after {res.iterations} "
-                              f"iterations; largest constraint violation {viol:.3g} (collocation defects "
-                              f"{defect:.3g}, terminal joint error {np.abs(X[:arm.nq, -1] - qf).max():.3g} rad)")
+                              f"iterations ({elapsed:.1f} s); largest violated constraint group: {name} "
+                              f"({v:.3g}); infeasible targets (outside the reachable set in T = {self.T:g} s) "
+                              f"end here")
             err.result = res
             raise err
         return res
 
 
-def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -0.035), **kw):
-    """(a) Hold the posture of a static solution for T s against an initial perturbation,
-    least effort: starts at rest at q + dq (rad) with the muscles settled there for the
-    static alpha, ends at the posture at rest.  Initial guess: the static solution (constant
-    states and drives).  Returns (Collocation, OCPSolution)."""
+def _check_static(sol, what):
+    if not isinstance(sol, PostureSolution):
+        raise ParameterError(f"{what} must be a PostureSolution (armocp.solve_posture), got {type(sol).__name__}")
+
+
+def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -0.035), *,
+                 objective: str = "deviation", **kw):
+    """(a) Hold the posture of a static solution for T s against an initial perturbation.
+
+    The arm starts at rest at q + dq (rad) with every muscle settled there under the static
+    pattern (as if the limb had just been displaced and held), and must be back at the
+    posture, at rest, at T.  Objective ``"deviation"`` (default): the least extra drive
+    over the static pattern, integral of sum (alpha - alpha_static)^2.  (In the supported
+    arm a posture needs almost no drive, so the absolute least effort, ``"effort"``, is to
+    let go and return passively -- a different question, and 10x more IPOPT iterations from
+    the static guess.)  Initial guess: the static solution, constant in time.
+    ``kw``: N, degree, scheme, ipopt of :class:`Collocation`.  Returns (Collocation, OCPSolution)."""
+    _check_static(sol, "sol")
     arm = sol.arm
-    c = Collocation(arm, N, T, **kw)
-    q0 = np.clip(sol.q + np.asarray(dq, float), arm.skeleton.lower, arm.skeleton.upper)
-    x0 = c.reduce(arm.steady_state(q0, np.clip(sol.alpha, 0, 1), sol.gamma, sol.gamma))
-    xs = c.reduce(sol.state())
-    w0 = c.guess(xs, xs, sol.alpha, sol.alpha)
-    return c, c.solve(x0, sol.q, w0=w0)
+    c = Collocation(arm, N, T, objective=objective, **kw)
+    q0 = np.asarray(sol.q, float) + np.asarray(dq, float)
+    lo, hi = arm.skeleton.lower, arm.skeleton.upper
+    if np.any(q0 < lo) or np.any(q0 > hi):
+        raise ParameterError(f"perturbed posture {np.degrees(q0).round(2).tolist()} deg is outside the joint ranges")
+    alpha = np.clip(sol.alpha, 0, 1)
+    x0 = c.reduce(arm.steady_state(q0, alpha, sol.gamma, sol.gamma))
+    w0 = c.guess_constant(c.reduce(sol.state()), alpha)
+    return c, c.solve(x0, sol.q, alpha_ref=alpha, w0=w0)
 
 
-def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, N: int = 50, **kw):
-    """(b) Point-to-point reach from the equilibrium of ``start`` to the posture of ``end``
-    in T s, least effort, at rest at both ends.  Initial guess: states and drives
-    interpolated between the two static solutions.  Returns (Collocation, OCPSolution)."""
-    arm = start.arm
-    c = Collocation(arm, N, T, **kw)
-    xa, xb = c.reduce(start.state()), c.reduce(end.state())
-    w0 = c.guess(xa, xb, start.alpha, end.alpha)
-    return c, c.solve(xa, end.q, w0=w0)
+def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, N: int = 50, *,
+                  objective: str = "effort", **kw):
+    """(b) Point-to-point reach from the equilibrium of ``start`` (the arm at rest, muscles
+    settled under its pattern) to the posture of ``end``, at rest, in T s; least effort
+    (integral of sum alpha^2) by default.  Initial guess: :meth:`Collocation.guess_transition`
+    between the two static solutions.  Returns (Collocation, OCPSolution)."""
+    _check_static(start, "start")
+    _check_static(end, "end")
+    if start.arm is not end.arm:
+        raise ParameterError("start and end must be static solutions of the same VirtualArm object")
+    c = Collocation(start.arm, N, T, objective=objective, **kw)
+    ref = np.clip(end.alpha, 0, 1) if objective == "deviation" else None
+    return c, c.solve(c.reduce(start.state()), end.q, alpha_ref=ref, w0=c.guess_transition(start, end))

@@ -6,10 +6,13 @@
   once (build time reported separately) -- IPOPT time and iterations, median of 5;
 - the whole ladder of problems/stiffness_ladder.toml (3 capacities + 18 patterns), IPOPT
   time and wall time (no forward checks);
-- direct collocation (Radau, degree 3): (a) hold B for 0.5 s against a 2 deg perturbation,
-  (b) reach A -> B in 0.8 s, at 25, 50, 100 intervals, each IPOPT call capped at
-  ``--wall-cap`` s (IPOPT max_wall_time); the status is printed, so a cap hit shows as
-  Maximum_WallTime_Exceeded, never as a time.
+- direct collocation (Radau, degree 3, on the arm at collocation.SHARPNESS unless
+  ``--sharpness``): (a) hold B for 0.5 s against a 2 deg perturbation (least extra drive,
+  static guess), (b) reach A -> B in 0.8 s (``--reach-objective``, default least effort;
+  transition guess), at 10, 25, 50, 100 intervals, each IPOPT call capped at ``--wall-cap`` s
+  (IPOPT max_wall_time); the status is printed, so a cap hit shows as
+  Maximum_WallTime_Exceeded, never as a time.  A solved plan is re-simulated with CVODES and
+  the largest distance between planned and simulated hand paths is printed.
 Targets (issue 7): ladder < 2 s; hold at 50 intervals < 5 s; reach at 50 intervals < 10 s.
 For scale: OpenSim Moco ~30 s (hold) and 45-55 s (reach) at 50 intervals on a comparable arm.
 """
@@ -30,8 +33,9 @@ from armocp import problems
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--wall-cap", type=float, default=60.0)
-    ap.add_argument("--meshes", default="25,50,100")
-    ap.add_argument("--sharpness", type=float, default=100.0)
+    ap.add_argument("--meshes", default="10,25,50,100")
+    ap.add_argument("--sharpness", type=float, default=collocation.SHARPNESS)
+    ap.add_argument("--reach-objective", default="effort", choices=("effort", "deviation"))
     ap.add_argument("--skip-collocation", action="store_true")
     args = ap.parse_args()
 
@@ -78,8 +82,10 @@ def main():
                 if name == "hold":
                     c, s = collocation.hold_problem(B, T=0.5, N=N, ipopt=cap)
                 else:
-                    c, s = collocation.reach_problem(A, B, T=0.8, N=N, ipopt=cap)
-                status, iters, tip, extra = s.status, s.iterations, s.time_s, f"effort {s.objective:.4f} s"
+                    c, s = collocation.reach_problem(A, B, T=0.8, N=N, ipopt=cap, objective=args.reach_objective)
+                status, iters, tip = s.status, s.iterations, s.time_s
+                extra = (f"objective ({c.objective}) {s.objective:.4g} s; re-simulated hand path within "
+                         f"{1000 * s.hand_error().max():.2f} mm of the plan")
             except SolverError as exc:
                 s = exc.result
                 status, iters, tip = s.status, s.iterations, s.time_s

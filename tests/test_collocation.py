@@ -1,0 +1,114 @@
+"""Direct collocation (armocp.collocation): the transcription against the integrator, the hold
+problem from the static guess, clear failures and clear refusals.
+
+Reference values come from CVODES runs of the same arm (an independent integrator, tight
+tolerances) and from the problem's own definition (boundary conditions, bounds)."""
+
+import numpy as np
+import pytest
+
+from armocp import collocation as co
+from armocp import ocp
+from armocp.arm import VirtualArm
+from armocp.errors import ParameterError, SolverError
+from armocp.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return VirtualArm("va6", smooth=co.SHARPNESS)
+
+
+@pytest.fixture(scope="module")
+def posture_B(arm):
+    return ocp.solve_posture(arm, np.radians([50.0, 70.0]), stiffness=2.0)
+
+
+def _defects_of_simulation(arm, x0, alpha, T, N):
+    """Largest collocation defect of a CVODES trajectory sampled at the mesh and collocation points."""
+    c = co.Collocation(arm, N, T)
+    tm, tz = c.times()
+    grid = np.unique(np.concatenate([tm, tz]))
+    sim = simulate(arm, T, u=arm.inputs(alpha, 0.3, 0.3), x0=x0, t_grid=grid, rtol=1e-11, atol=1e-12)
+    at = lambda ts: np.array([sim.x[int(np.argmin(abs(grid - t)))][c.idx] for t in ts]).T  # noqa: E731
+    Xm = at(tm)
+    w = c.pack(Xm, at(tz), np.tile(alpha[:, None], (1, N)))
+    p = np.concatenate([c.reduce(x0), Xm[:arm.nq, -1], Xm[arm.nq:2 * arm.nq, -1], np.zeros(c.nm)])
+    g = np.abs(np.asarray(c._g(w, p)).ravel())
+    n_coll, n_cont = c.group_sizes[:2]
+    return g[:n_coll].max(), g[n_coll:n_coll + n_cont].max(), g[n_coll + n_cont:].max()
+
+
+def test_transcription_agrees_with_the_integrator(arm, posture_B):
+    """A trajectory of the arm integrated by CVODES satisfies the collocation equations ever
+    better as the mesh is refined: the transcription (basis matrices, row scaling, mapping of
+    f over the points) is that of the model.  Started 2 deg off B with the muscles settled,
+    then driven 0.1 above the static pattern for 0.2 s."""
+    x0 = arm.steady_state(posture_B.q + np.radians([2.0, -2.0]), posture_B.alpha, 0.3, 0.3)
+    alpha = np.clip(posture_B.alpha + 0.1, 0, 1)
+    d20, cont, bc = _defects_of_simulation(arm, x0, alpha, 0.2, 20)
+    d40, _, _ = _defects_of_simulation(arm, x0, alpha, 0.2, 40)
+    assert cont < 1e-12 and bc < 1e-12          # sampled from one trajectory: exact by construction
+    # halving h must shrink the defects at least 4x (second order); the smooth rise/fall
+    # switch of the activation filters keeps Radau IIA from its full order
+    assert d40 < d20 / 4, (d20, d40)
+
+
+def test_hold_converges_from_the_static_guess(arm, posture_B):
+    """(a) Hold B for 0.5 s after a 2 deg perturbation: IPOPT converges from the static
+    solution held constant, the plan meets its boundary conditions and bounds, and the
+    re-simulated arm (CVODES, spindles included) ends near the posture."""
+    c, s = co.hold_problem(posture_B, T=0.5, N=10)
+    assert s.success and s.status == "Solve_Succeeded"
+    assert s.max_defect < 1e-8
+    np.testing.assert_allclose(s.x[-1, :arm.nq], posture_B.q, atol=1e-8)
+    np.testing.assert_allclose(s.x[-1, arm.nq:2 * arm.nq], 0.0, atol=1e-8)
+    np.testing.assert_allclose(s.x[0, :arm.nq], posture_B.q + np.array([0.035, -0.035]), atol=1e-10)
+    assert np.all(s.alpha >= -1e-8) and np.all(s.alpha <= 1 + 1e-8)
+    lo, hi = c.state_bounds()
+    assert np.all(s.x >= lo - 1e-8) and np.all(s.x <= hi + 1e-8)
+    sim = s.resimulate()
+    assert sim.status == "ok"
+    # the plan and its re-simulation start at the same hand position and stay close on this
+    # coarse mesh (50 ms intervals); the 2 deg perturbation is 12-15 mm at the hand
+    err = s.hand_error(sim)
+    assert err[0] < 1e-9
+    assert err.max() < 0.010, err.max()
+
+
+def test_infeasible_reach_is_reported(arm, posture_B):
+    """A reach too fast for the muscles (40 deg of elbow in 30 ms) ends with a SolverError
+    that names IPOPT's status and the violated constraint group, with the flagged result."""
+    start = ocp.solve_posture(arm, np.radians([50.0, 110.0]), stiffness=1.0)
+    with pytest.raises(SolverError) as info:
+        co.reach_problem(start, posture_B, T=0.03, N=5, ipopt={"max_iter": 60})
+    msg = str(info.value)
+    assert "IPOPT status" in msg and "largest violated constraint group" in msg
+    assert info.value.result is not None and not info.value.result.success
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(N=1, T=0.5), r"N = 1 intervals"),
+    (dict(N=10, T=-0.5), r"T = -0.5 s"),
+    (dict(N=10, T=0.5, scheme="euler"), r"scheme 'euler'"),
+    (dict(N=10, T=0.5, objective="energy"), r"objective 'energy'"),
+    (dict(N=10, T=0.5, degree=0), r"degree = 0"),
+])
+def test_bad_problem_definitions_are_refused(arm, kw, match):
+    with pytest.raises(ParameterError, match=match):
+        co.Collocation(arm, **kw)
+
+
+def test_bad_solve_inputs_are_refused(arm, posture_B):
+    c = co.Collocation(arm, 3, 0.1, objective="deviation")
+    x0 = c.reduce(posture_B.state())
+    with pytest.raises(ParameterError, match="expected 100 finite values|expected .* finite values"):
+        c.solve(x0[:-1], posture_B.q, alpha_ref=posture_B.alpha)
+    with pytest.raises(ParameterError, match=r"final elbow angle 200.0 deg is outside the joint range"):
+        c.solve(x0, np.radians([50.0, 200.0]), alpha_ref=posture_B.alpha)
+    with pytest.raises(ParameterError, match="needs alpha_ref"):
+        c.solve(x0, posture_B.q)
+    with pytest.raises(ParameterError, match=r"alpha_ref = .*expected 6 values in \[0, 1\]"):
+        c.solve(x0, posture_B.q, alpha_ref=np.full(6, 1.5))
+    with pytest.raises(ParameterError, match="PostureSolution"):
+        co.hold_problem("B")
