@@ -382,10 +382,11 @@ class Collocation:
                           list(self.x_names), w)
         if not success:
             v, name = max(worst)
+            why = (f"largest violated constraint group: {name} ({v:.3g}) -- the target may not be reachable "
+                   f"in T = {self.T:g} s" if v > 1e-6 else
+                   f"the constraints hold (largest residual {v:.3g}, {name}) but the point is not optimal")
             err = SolverError(f"collocation problem not solved: IPOPT status {status!r} after {res.iterations} "
-                              f"iterations ({elapsed:.1f} s); largest violated constraint group: {name} "
-                              f"({v:.3g}); infeasible targets (outside the reachable set in T = {self.T:g} s) "
-                              f"end here")
+                              f"iterations ({elapsed:.1f} s); {why}")
             err.result = res
             raise err
         return res
