@@ -15,9 +15,9 @@ they observe the fascicles and tendons but do not act on the mechanics in these 
 problems (checked symbolically at build time); the afferents come from re-simulation.
 Every state has a box bound inside the model's physical domain (fascicle length, filter
 frequencies in [0, 2.5] f0.5 above VM's fmax = 2, yield and sag around their targets,
-fascicle speed within the fibres' Vmax, joint range, joint speed): IPOPT's iterates then
-stay where the model is defined, which is what made the difference between stalling and
-converging in our measurements.
+fascicle speed within +-10 L0/s, beyond the fibres' shortening limits, joint range, joint
+speed within +-20 rad/s): IPOPT's iterates then stay where the model is defined; without
+them they left it and the dual infeasibility exploded to 1e11-1e19 in our measurements.
 
 Dynamics are the arm's own ``f(x, u)`` -- one SX graph mapped over all collocation points,
 the mesh algebra as products with constant sparse matrices.  The fascicle-speed defects are
@@ -33,8 +33,8 @@ sharpness of the posture problems (k = 100) even a single muscle's force-change 
 not converge (1000 iterations); at k = 20 it converges in 54.  :data:`SHARPNESS` = 20 is
 therefore the sharpness the problems here are built and re-simulated with.
 
-Problems: :func:`hold_problem` (return to a static posture after a perturbation, then hold
-it; least extra drive over the static pattern) and :func:`reach_problem` (point-to-point,
+Problems: :func:`hold_problem` (back at a static posture, at rest, T s after a
+perturbation; least extra drive over the static pattern) and :func:`reach_problem` (point-to-point,
 least effort).  A solve that does not succeed raises :class:`~armocp.errors.SolverError`
 naming IPOPT's status and the largest violated constraint group; the flagged solution is
 ``error.result``.
