@@ -326,11 +326,11 @@ class Collocation:
         xs = np.concatenate([X, Z], axis=1)[:, order]
         ts, keep = np.unique(ts, return_index=True)
         xs = xs[:, keep]
-        nm, nz = self.times()
+        tm_new, tz_new = self.times()
         interp = lambda t: np.array([np.interp(t, ts, row) for row in xs])  # noqa: E731
         mid = (np.arange(self.N) + 0.5) * self.h
-        k = np.minimum((mid / old.h).astype(int), old.N - 1)
-        return self.pack(interp(nm), interp(nz), sol.alpha[k].T)
+        k = np.minimum((mid / old.h).astype(int), old.N - 1)   # the old interval holding each midpoint
+        return self.pack(interp(tm_new), interp(tz_new), sol.alpha[k].T)
 
     # ------------------------------------------------------------------ solve
     def solve(self, x0, q_final, qdot_final=None, *, alpha_ref=None, w0=None) -> OCPSolution:

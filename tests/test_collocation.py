@@ -54,11 +54,16 @@ def test_transcription_agrees_with_the_integrator(arm, posture_B):
     assert d40 < d20 / 4, (d20, d40)
 
 
-def test_hold_converges_from_the_static_guess(arm, posture_B):
+@pytest.fixture(scope="module")
+def hold10(posture_B):
+    return co.hold_problem(posture_B, T=0.5, N=10)
+
+
+def test_hold_converges_from_the_static_guess(arm, posture_B, hold10):
     """(a) Hold B for 0.5 s after a 2 deg perturbation: IPOPT converges from the static
     solution held constant, the plan meets its boundary conditions and bounds, and the
     re-simulated arm (CVODES, spindles included) ends near the posture."""
-    c, s = co.hold_problem(posture_B, T=0.5, N=10)
+    c, s = hold10
     assert s.success and s.status == "Solve_Succeeded"
     assert s.max_defect < 1e-8
     np.testing.assert_allclose(s.x[-1, :arm.nq], posture_B.q, atol=1e-8)
@@ -74,6 +79,17 @@ def test_hold_converges_from_the_static_guess(arm, posture_B):
     err = s.hand_error(sim)
     assert err[0] < 1e-9
     assert err.max() < 0.010, err.max()
+
+
+def test_mesh_refinement_guess_keeps_the_coarse_plan(arm, hold10):
+    """guess_from on a mesh twice as fine: at the coarse mesh points the states are the
+    coarse solution's, and each coarse interval's drive is held by its two halves."""
+    _, s = hold10
+    fine = co.Collocation(arm, 20, 0.5, objective="deviation")
+    X, _, U = (np.asarray(v) for v in fine._split(fine.guess_from(s)))
+    np.testing.assert_allclose(X[:, ::2].T, s.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(U[:, 0::2].T, s.alpha, atol=1e-12)
+    np.testing.assert_allclose(U[:, 1::2].T, s.alpha, atol=1e-12)
 
 
 def test_infeasible_reach_is_reported(arm, posture_B):
