@@ -5,7 +5,11 @@ Transcription (:class:`Collocation`)
 ``N`` equal intervals on [0, T]; on each a polynomial of degree ``d`` through the points of
 ``casadi.collocation_points(d, scheme)``: ``"radau"`` (Radau IIA, the default: stiffly
 accurate and L-stable, which the Virtual Muscle's fascicle-mass mode -- eigenvalues to
--2.6e5 /s -- needs) or ``"legendre"``.  Controls: alpha per interval, piecewise constant in
+-2.6e5 /s -- needs) or ``"legendre"``.  Default degree 1 (Radau IIA of degree 1, i.e.
+implicit Euler): measured on the hold problem, degree 1 converges at 25/50/100 intervals in
+15/16/27 iterations, degree 2 at 25 in 48, while degree 3 stalls at feasible points from 25
+intervals on (it converges at 10 only); the first-order error is visible but small (the
+re-simulated hand stays within 2.0/1.0/0.5 mm of the plan at 25/50/100 intervals).  Controls: alpha per interval, piecewise constant in
 [0, 1] -- the zero-order hold the integrator uses, so that a plan can be re-simulated
 exactly as planned (:meth:`OCPSolution.resimulate`).
 
@@ -41,15 +45,11 @@ naming IPOPT's status and the largest violated constraint group; the flagged sol
 
 Status (measured on the 2-core machine, va6, sharpness 20; see ``benchmarks/bench_ocp.py``)
 -------------------------------------------------------------------------------------------
-Not yet a validated tool for fine meshes.  The hold converges from the static guess at 10
-intervals (33 iterations, ~16 s) and did not converge within 20 min at 50.  The reach A -> B
-converges at 10 intervals with the ``"deviation"`` objective (253 iterations, ~100 s) but
-its re-simulation leaves the plan by 49 mm (80 ms intervals cannot carry the activation
-dynamics); with ``"effort"`` it stalls at 25 intervals (barrier parameter stuck, Hessian
-regularisation 1e8-1e14).  Costs per iteration: ~1.9 ms per collocation point for the
-Hessian of the interpreted SX graph, and the KKT factorisation grows with (states x points
-per interval)^3 per interval (~0.1 s at 10 intervals).  See the issue-7 notes for the
-diagnosis and what was tried.
+Hold (0.5 s, 2 deg perturbation, static guess, degree 1): 25 intervals 15 iterations 1.4 s,
+50 intervals 16 iterations 3.7 s (re-simulation within 1.0 mm), 100 intervals 27 iterations
+17 s.  Reach A -> B (0.8 s, least effort, degree 1): does not converge yet at 25 intervals
+(500 iterations); at degree 3 the ``"deviation"`` objective converges at 10 intervals only.
+See the issue-7 notes for the diagnosis and what was tried.
 """
 
 from __future__ import annotations
@@ -130,13 +130,13 @@ class OCPSolution:
 class Collocation:
     """Direct collocation of the arm (see the module docstring).
 
-    ``Collocation(arm, N, T, degree=3, scheme="radau", objective="effort", ipopt=None)``:
+    ``Collocation(arm, N, T, degree=1, scheme="radau", objective="effort", ipopt=None)``:
     ``N`` intervals (integer >= 2) on [0, T] (T in s).  The NLP is built once; :meth:`solve`
     takes the initial state, the target posture and (for ``"deviation"``) the reference
     pattern as parameters.
     """
 
-    def __init__(self, arm, N: int, T: float, degree: int = 3, scheme: str = "radau", objective: str = "effort",
+    def __init__(self, arm, N: int, T: float, degree: int = 1, scheme: str = "radau", objective: str = "effort",
                  ipopt: dict | None = None):
         if arm.massless:
             raise ParameterError("collocation is built for the mass-model arm (VirtualArm(massless=False))")

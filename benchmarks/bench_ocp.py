@@ -6,7 +6,7 @@
   once (build time reported separately) -- IPOPT time and iterations, median of 5;
 - the whole ladder of problems/stiffness_ladder.toml (3 capacities + 18 patterns), IPOPT
   time and wall time (no forward checks);
-- direct collocation (Radau, degree 3, on the arm at collocation.SHARPNESS unless
+- direct collocation (Radau, degree 1, on the arm at collocation.SHARPNESS unless
   ``--sharpness``): (a) hold B for 0.5 s against a 2 deg perturbation (least extra drive,
   static guess), (b) reach A -> B in 0.8 s (``--reach-objective``, default least effort;
   transition guess), at 10, 25, 50, 100 intervals, each IPOPT call capped at ``--wall-cap`` s

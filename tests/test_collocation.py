@@ -25,8 +25,9 @@ def posture_B(arm):
 
 
 def _defects_of_simulation(arm, x0, alpha, T, N):
-    """Largest collocation defect of a CVODES trajectory sampled at the mesh and collocation points."""
-    c = co.Collocation(arm, N, T)
+    """Largest collocation defect (degree 3) of a CVODES trajectory sampled at the mesh and
+    collocation points."""
+    c = co.Collocation(arm, N, T, degree=3)
     tm, tz = c.times()
     grid = np.unique(np.concatenate([tm, tz]))
     sim = simulate(arm, T, u=arm.inputs(alpha, 0.3, 0.3), x0=x0, t_grid=grid, rtol=1e-11, atol=1e-12)
@@ -55,15 +56,16 @@ def test_transcription_agrees_with_the_integrator(arm, posture_B):
 
 
 @pytest.fixture(scope="module")
-def hold10(posture_B):
-    return co.hold_problem(posture_B, T=0.5, N=10)
+def hold25(posture_B):
+    return co.hold_problem(posture_B, T=0.5, N=25)
 
 
-def test_hold_converges_from_the_static_guess(arm, posture_B, hold10):
+def test_hold_converges_from_the_static_guess(arm, posture_B, hold25):
     """(a) Hold B for 0.5 s after a 2 deg perturbation: IPOPT converges from the static
     solution held constant, the plan meets its boundary conditions and bounds, and the
-    re-simulated arm (CVODES, spindles included) ends near the posture."""
-    c, s = hold10
+    re-simulated arm (CVODES, spindles included) follows the plan, the closer the finer the
+    mesh (implicit Euler: first order)."""
+    c, s = hold25
     assert s.success and s.status == "Solve_Succeeded"
     assert s.max_defect < 1e-8
     np.testing.assert_allclose(s.x[-1, :arm.nq], posture_B.q, atol=1e-8)
@@ -74,18 +76,21 @@ def test_hold_converges_from_the_static_guess(arm, posture_B, hold10):
     assert np.all(s.x >= lo - 1e-8) and np.all(s.x <= hi + 1e-8)
     sim = s.resimulate()
     assert sim.status == "ok"
-    # the plan and its re-simulation start at the same hand position and stay close on this
-    # coarse mesh (50 ms intervals); the 2 deg perturbation is 12-15 mm at the hand
+    # the plan and its re-simulation start at the same hand position; the 2 deg perturbation
+    # is 12-15 mm at the hand, the plan's first-order error a fraction of it, halving with h
     err = s.hand_error(sim)
     assert err[0] < 1e-9
-    assert err.max() < 0.010, err.max()
+    assert err.max() < 0.005, err.max()
+    _, s50 = co.hold_problem(posture_B, T=0.5, N=50)
+    assert s50.success
+    assert s50.hand_error().max() < 0.7 * err.max()
 
 
-def test_mesh_refinement_guess_keeps_the_coarse_plan(arm, hold10):
+def test_mesh_refinement_guess_keeps_the_coarse_plan(arm, hold25):
     """guess_from on a mesh twice as fine: at the coarse mesh points the states are the
     coarse solution's, and each coarse interval's drive is held by its two halves."""
-    _, s = hold10
-    fine = co.Collocation(arm, 20, 0.5, objective="deviation")
+    _, s = hold25
+    fine = co.Collocation(arm, 50, 0.5, objective="deviation")
     X, _, U = (np.asarray(v) for v in fine._split(fine.guess_from(s)))
     np.testing.assert_allclose(X[:, ::2].T, s.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(U[:, 0::2].T, s.alpha, atol=1e-12)
