@@ -113,12 +113,9 @@ class OCPSolution:
 
         c = self.colloc
         arm = c.arm
-        U = [arm.inputs(np.clip(a, 0, 1), gamma, gamma) for a in self.alpha]
-        U.append(U[-1])
-
-        def u_of(tt):   # the drive of the interval that starts at or before tt
-            return U[min(int(np.searchsorted(self.t, tt + 1e-12, side="right")) - 1, len(U) - 1)]
-        return simulate(arm, float(self.t[-1]), u=u_of, x0=c.full_state(self.x[0], gamma), t_grid=self.t,
+        # simulate's own piecewise-constant input form: (start time, drive) per interval
+        u = [(float(t), arm.inputs(np.clip(a, 0, 1), gamma, gamma)) for t, a in zip(self.t[:-1], self.alpha)]
+        return simulate(arm, float(self.t[-1]), u=u, x0=c.full_state(self.x[0], gamma), t_grid=self.t,
                         rtol=rtol, atol=atol)
 
     def hand_error(self, sim=None) -> np.ndarray:
@@ -293,7 +290,7 @@ class Collocation:
 
     def guess_transition(self, start: PostureSolution, end: PostureSolution) -> np.ndarray:
         """Initial guess between two static solutions: joint angles along a minimum-jerk
-        path (with its speeds), drives blended along the same profile, and every muscle
+        path (10s^3 - 15s^4 + 6s^5, Flash & Hogan 1985, J Neurosci 5:1688; with its speeds), drives blended along the same profile, and every muscle
         settled at each point for the blended drive -- close to consistent with the
         dynamics, unlike a straight interpolation of all states."""
         arm, T = self.arm, self.T
@@ -353,9 +350,8 @@ class Collocation:
             j = int(np.argmax(bad))
             raise ParameterError(f"final {arm.joints[j]} angle {math.degrees(qf[j]):.1f} deg is outside the joint range "
                                  f"[{math.degrees(arm.skeleton.lower[j]):.1f}, {math.degrees(arm.skeleton.upper[j]):.1f}] deg")
-        if self.objective == "deviation":
-            if alpha_ref is None:
-                raise ParameterError("the 'deviation' objective needs alpha_ref (one drive in [0, 1] per muscle)")
+        if self.objective == "deviation" and alpha_ref is None:
+            raise ParameterError("the 'deviation' objective needs alpha_ref (one drive in [0, 1] per muscle)")
         aref = np.zeros(self.nm) if alpha_ref is None else np.asarray(alpha_ref, float).ravel()
         if aref.shape != (self.nm,) or not np.all((aref >= 0) & (aref <= 1)):
             raise ParameterError(f"alpha_ref = {aref.tolist()}; expected {self.nm} values in [0, 1] for {arm.muscles}")
