@@ -2,7 +2,8 @@
 
 CVODES (BDF, variable order and step, exact Jacobians from the graph) for the ODE arm;
 IDAS for the massless-fascicle DAE.  Inputs are held constant over each output interval
-(zero-order hold on the output grid), which is how CasADi's integrator controls work.
+(zero-order hold on the output grid: the input sampled at t_i acts on [t_i, t_i+1)); the
+integrator is restarted wherever the input changes.
 """
 
 from __future__ import annotations
@@ -202,12 +203,20 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
     while i < len(t_grid) - 1:
         j = min(len(t_grid) - 1, int(np.searchsorted(t_grid, t_grid[i] + chunk - 1e-12, side="right")) - 1)
         j = max(j, i + 1)
+        # one integrator call per run of equal inputs: the integrator restarts at every input
+        # change (the CVODES manual's advice at a discontinuity); several input columns in
+        # one call also fail at tight tolerances in CasADi 3.6-3.8 (casadi/casadi#3189)
+        same = np.all(U[i + 1: j] == U[i], axis=1)
+        if not same.all():
+            j = i + 1 + int(np.argmin(same))
         rel = t_grid[i: j + 1] - t_grid[i]
         key = tuple(np.round(rel, 12))
         if key not in integrators:
             integrators[key] = _integrator(arm, rel, method, rtol, atol, max_steps, ode_function)
         integ = integrators[key]
-        args = {"x0": X[i], "u": U[i: j + 1].T}  # one column per output time; column k acts on [t_k, t_k+1)
+        # U[i] is held on all of [t_i, t_j) (CasADi's control column k acts on the interval
+        # that ends at output k; one constant column is the same for every k)
+        args = {"x0": X[i], "u": U[i]}
         if arm.massless:
             args["z0"] = Z[i]
         try:

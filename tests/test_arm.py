@@ -290,15 +290,17 @@ def test_input_forms_piecewise_and_function_of_time_agree(va6):
     q0 = np.array([50 * DEG, 80 * DEG])
     x0 = va6.steady_state(q0, 0.3, 0.3, 0.3)
     u1, u2 = va6.inputs(0.3, 0.3, 0.3), va6.inputs(0.6, 0.3, 0.3)
-    piecewise = simulate(va6, 0.6, [(0.0, u1), (0.3, u2)], x0, dt=0.01)
-    timed = simulate(va6, 0.6, lambda t: u1 if t < 0.3 - 1e-9 else u2, x0, dt=0.01)
-    as_dict = simulate(va6, 0.6, {"alpha": 0.3, "gamma_stat": 0.3, "gamma_dyn": 0.3}, x0, dt=0.01)
+    tol = {"rtol": 1e-9, "atol": 1e-11}
+    piecewise = simulate(va6, 0.6, [(0.0, u1), (0.3, u2)], x0, dt=0.01, **tol)
+    timed = simulate(va6, 0.6, lambda t: u1 if t < 0.3 - 1e-9 else u2, x0, dt=0.01, **tol)
+    as_dict = simulate(va6, 0.6, {"alpha": 0.3, "gamma_stat": 0.3, "gamma_dyn": 0.3}, x0, dt=0.01, **tol)
     assert np.array_equal(piecewise.x, timed.x)
     assert piecewise["alpha.BS"][piecewise.t < 0.3] == pytest.approx(0.3)
     assert piecewise["alpha.BS"][piecewise.t >= 0.3] == pytest.approx(0.6)
-    # until the step, the piecewise run is the constant-input run, to the integration
-    # tolerance (rtol 1e-6: CVODES stops at the input change, so its steps differ)
-    early = as_dict.t < 0.3 - 1e-9
+    # up to and including the step time, the piecewise run is the constant-input run, to the
+    # integration tolerance (CVODES stops at the input change, so its steps differ): the
+    # new input acts from t = 0.3 s on, not on the interval before it
+    early = as_dict.t < 0.3 + 1e-9
     assert np.max(np.abs(as_dict.x[early] - piecewise.x[early])) < 1e-6
     assert not np.allclose(as_dict["elbow.q"][-1], piecewise["elbow.q"][-1])
 
@@ -325,3 +327,23 @@ def test_cli_reproduce_writes_every_figure(tmp_path):
         assert (tmp_path / rel).stat().st_size > 0, rel
     rows = (tmp_path / "fig6/operating_range.csv").read_text().splitlines()
     assert rows[0] == "muscle,Lce_min_L0,Lce_max_L0" and len(rows) == 16
+
+
+def test_piecewise_input_is_held_on_the_interval_that_starts_at_its_time(va6):
+    # a single muscle's drive switched on for one 20 ms output interval: the response must
+    # begin in that interval (not before it), and match a run whose grid is split at the
+    # switching times (an independent use of the integrator: constant input per run)
+    q0 = np.array([50 * DEG, 80 * DEG])
+    x0 = va6.steady_state(q0, 0.1, 0.3, 0.3)
+    lo, hi = va6.inputs(0.1, 0.3, 0.3), va6.inputs(0.1, 0.3, 0.3)
+    hi[va6.u_names.index("alpha.BS")] = 0.9
+    grid = np.arange(0.0, 0.1001, 0.02)
+    pulse = simulate(va6, 0.1, [(0.0, lo), (0.04, hi), (0.06, lo)], x0, t_grid=grid, rtol=1e-8, atol=1e-10)
+    a = simulate(va6, 0.04, lo, x0, t_grid=[0.0, 0.04], rtol=1e-8, atol=1e-10)
+    b = simulate(va6, 0.02, hi, a.x[-1], t_grid=[0.0, 0.02], rtol=1e-8, atol=1e-10)
+    c = simulate(va6, 0.04, lo, b.x[-1], t_grid=[0.0, 0.02, 0.04], rtol=1e-8, atol=1e-10)
+    # equal to the global error of two rtol-1e-8 integrations on different step sequences
+    # (measured <= 6e-7 relative); a one-interval shift of the input moves states by > 1e-3
+    for k, ref in ((2, a), (3, b), (5, c)):
+        np.testing.assert_allclose(pulse.x[k], ref.x[-1], rtol=1e-5, atol=1e-8)
+    assert np.max(np.abs(pulse.x[3] - pulse.x[2])) > 1e-3   # the pulse did act on [0.04, 0.06)
