@@ -5,28 +5,32 @@ Transcription (:class:`Collocation`)
 ``N`` equal intervals on [0, T]; on each a polynomial of degree ``d`` through the points of
 ``casadi.collocation_points(d, scheme)``: ``"radau"`` (Radau IIA, the default: stiffly
 accurate and L-stable, which the Virtual Muscle's fascicle-mass mode -- eigenvalues to
--2.6e5 /s -- needs) or ``"legendre"``.  Default degree 1 (Radau IIA of degree 1, i.e.
-implicit Euler): measured on the hold problem, degree 1 converges at 25/50/100 intervals in
-15/16/27 iterations, degree 2 at 25 in 48, while degree 3 stalls at feasible points from 25
-intervals on (it converges at 10 only); the first-order error is visible but small (the
-re-simulated hand stays within 2.0/1.0/0.5 mm of the plan at 25/50/100 intervals).  Controls: alpha per interval, piecewise constant in
-[0, 1] -- the zero-order hold the integrator uses, so that a plan can be re-simulated
-exactly as planned (:meth:`OCPSolution.resimulate`).
+-2.6e5 /s -- needs) or ``"legendre"``.  With Radau the last point of an interval is its end,
+so the mesh states after the first are those points (no continuity constraints) and the
+first is the given initial state itself.  Default degree 2 (third order): re-simulated
+plans follow the integrator to 0.001 mm (hold) and about 1 mm (least-effort reach at 50
+intervals), where degree 1 (implicit Euler, first order) is 0.3 mm off for the hold but
+about 39 mm for the reach at 25 intervals; degree 3 did not converge within 200 s.
+Controls: alpha per interval, piecewise constant in [0, 1] -- the zero-order hold the
+integrator uses, so that a plan can be re-simulated exactly as planned
+(:meth:`OCPSolution.resimulate`).
 
 States: joint angles and speeds and every muscle state (fascicle length and speed, the
 rise/fall filters of every motor unit, yield, sag).  The spindles and GTOs are left out:
 they observe the fascicles and tendons but do not act on the mechanics in these open-loop
 problems (checked symbolically at build time); the afferents come from re-simulation.
 Every state has a box bound inside the model's physical domain (fascicle length, filter
-frequencies in [0, 2.5] f0.5 above VM's fmax = 2, yield and sag around their targets,
-fascicle speed within +-10 L0/s, beyond the fibres' shortening limits, joint range, joint
-speed within +-20 rad/s): IPOPT's iterates then stay where the model is defined; without
-them they left it and the dual infeasibility exploded to 1e11-1e19 in our measurements.
+frequencies in [-0.5, 2.5] f0.5, yield and sag around their targets, fascicle speed within
++-10 L0/s, joint range, joint speed within +-20 rad/s): IPOPT's iterates then stay where the
+model is defined.  The filters' lower bound lies below 0 on purpose: the dynamics keep them
+>= 0, and a bound at 0 was active (degenerate) for every unrecruited unit.
 
 Dynamics are the arm's own ``f(x, u)`` -- one SX graph mapped over all collocation points,
 the mesh algebra as products with constant sparse matrices.  The fascicle-speed defects are
 divided by F0/(m_eff L0): they become the muscle-mass force balance in implicit form,
 (m_eff L0/F0) dV/dt = F_SE - F_CE, in F0, instead of rows with coefficients ~1e5.
+MUMPS runs with pivot tolerance 1e-2 (IPOPT's default 1e-6 let it misjudge the inertia of
+these KKT systems: 1e7-1e14 Hessian regularisation and stalls at feasible points).
 
 Objectives: ``"effort"`` -- the integral of sum alpha^2 (s); ``"deviation"`` -- the integral
 of sum (alpha - alpha_ref)^2 from a reference pattern (a static solution's), the least
@@ -38,18 +42,12 @@ not converge (1000 iterations); at k = 20 it converges in 54.  :data:`SHARPNESS`
 therefore the sharpness the problems here are built and re-simulated with.
 
 Problems: :func:`hold_problem` (back at a static posture, at rest, T s after a
-perturbation; least extra drive over the static pattern) and :func:`reach_problem` (point-to-point,
-least effort).  A solve that does not succeed raises :class:`~armocp.errors.SolverError`
-naming IPOPT's status and the largest violated constraint group; the flagged solution is
-``error.result``.
-
-Status (measured on the 2-core machine, va6, sharpness 20; see ``benchmarks/bench_ocp.py``)
--------------------------------------------------------------------------------------------
-Hold (0.5 s, 2 deg perturbation, static guess, degree 1): 25 intervals 15 iterations 1.4 s,
-50 intervals 16 iterations 3.7 s (re-simulation within 1.0 mm), 100 intervals 27 iterations
-17 s.  Reach A -> B (0.8 s, least effort, degree 1): does not converge yet at 25 intervals
-(500 iterations); at degree 3 the ``"deviation"`` objective converges at 10 intervals only.
-See the issue-7 notes for the diagnosis and what was tried.
+perturbation; least extra drive over the static pattern) and :func:`reach_problem`
+(point-to-point, least effort).  Both start from a guess that satisfies the dynamics: the
+arm simulated under a static pattern (:meth:`Collocation.guess_simulated`).  A solve that
+does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
+largest violated constraint group; the flagged solution is ``error.result``.  Measured
+iterations and times: ``benchmarks/bench_ocp.py`` and the issue-7 notes.
 """
 
 from __future__ import annotations
@@ -70,10 +68,10 @@ __all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "SHARP
 SHARPNESS = 20.0
 #: bounds per kind of state (units of the state: f0.5, 1, L0/s, rad/s); lengths and angles
 #: come from LCE_BOUNDS and the joint ranges
-STATE_BOUNDS = {"fint": (0.0, 2.5), "feff": (0.0, 2.5), "Y": (0.0, 1.05), "sag": (0.5, 2.0),
+STATE_BOUNDS = {"fint": (-0.5, 2.5), "feff": (-0.5, 2.5), "Y": (0.0, 1.05), "sag": (0.5, 2.0),
                 "Vce": (-10.0, 10.0), "qdot": (-20.0, 20.0)}
 IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print_level": 0,
-                  "linear_solver": "mumps", "sb": "yes", "mu_strategy": "adaptive"}
+                  "linear_solver": "mumps", "mumps_pivtol": 1e-2, "sb": "yes", "mu_strategy": "adaptive"}
 
 
 @dataclass
@@ -127,13 +125,13 @@ class OCPSolution:
 class Collocation:
     """Direct collocation of the arm (see the module docstring).
 
-    ``Collocation(arm, N, T, degree=1, scheme="radau", objective="effort", ipopt=None)``:
+    ``Collocation(arm, N, T, degree=2, scheme="radau", objective="effort", ipopt=None)``:
     ``N`` intervals (integer >= 2) on [0, T] (T in s).  The NLP is built once; :meth:`solve`
     takes the initial state, the target posture and (for ``"deviation"``) the reference
     pattern as parameters.
     """
 
-    def __init__(self, arm, N: int, T: float, degree: int = 1, scheme: str = "radau", objective: str = "effort",
+    def __init__(self, arm, N: int, T: float, degree: int = 2, scheme: str = "radau", objective: str = "effort",
                  ipopt: dict | None = None):
         if arm.massless:
             raise ParameterError("collocation is built for the mass-model arm (VirtualArm(massless=False))")
@@ -189,12 +187,21 @@ class Collocation:
         N, d, nx, nm, arm = self.N, self.d, self.nx, self.nm, self.arm
         self.tau, C, D = self._basis()
         h = self.h = self.T / N
-        X = ca.MX.sym("X", nx, N + 1)          # mesh points
         Z = ca.MX.sym("Z", nx, N * d)          # collocation points, interval-major
         U = ca.MX.sym("U", nm, N)
         P = ca.MX.sym("P", nx + 2 * arm.nq + nm)   # x0, q_final, qdot_final, alpha_ref
         x0p, qf = P[:nx], P[nx:nx + arm.nq]
         vf, aref = P[nx + arm.nq:nx + 2 * arm.nq], P[nx + 2 * arm.nq:]
+        # Radau's last point is the interval's end (stiffly accurate): the mesh points after
+        # the first are those points themselves, not extra variables tied by continuity
+        # constraints (a third fewer variables and constraints at degree 2)
+        self.stiffly_accurate = self.scheme == "radau"
+        if self.stiffly_accurate:
+            X = ca.horzcat(x0p, Z[:, d - 1::d])   # the initial state is the parameter itself
+            xvars = []
+        else:
+            X = ca.MX.sym("X", nx, N + 1)      # mesh points
+            xvars = [X]
         # the whole mesh's algebra as a few products with constant sparse matrices (a
         # handful of MX nodes: CasADi differentiates one mapped call of f, not N*d slices).
         # W = [X_0 Z_0,1..Z_0,d  X_1 Z_1,1 ...] (nx x N(d+1))
@@ -213,12 +220,17 @@ class Collocation:
         scale = ca.repmat(ca.DM(self._row_scale()), 1, N * d)
         coll = (ca.mtimes(W, sp(np.kron(np.eye(N), C[:, 1:]))) - h * F) / (h * scale)
         cont = ca.mtimes(W, sp(np.kron(np.eye(N), D.reshape(-1, 1)))) - X[:, 1:]
-        self.groups = [("collocation defects", ca.vec(coll)), ("continuity", ca.vec(cont)),
-                       ("initial state", X[:, 0] - x0p), ("final joint angles (rad)", X[:arm.nq, N] - qf),
-                       ("final joint speeds (rad/s)", X[arm.nq:2 * arm.nq, N] - vf)]
+        self.groups = [("collocation defects", ca.vec(coll))]
+        if not self.stiffly_accurate:
+            self.groups.append(("continuity", ca.vec(cont)))
+        else:
+            self.groups.append(("initial state", X[:, 0] - x0p))
+        self.groups += [("final joint angles (rad)", X[:arm.nq, N] - qf),
+                        ("final joint speeds (rad/s)", X[arm.nq:2 * arm.nq, N] - vf)]
         g = ca.vertcat(*[e for _, e in self.groups])
         self.group_sizes = [e.numel() for _, e in self.groups]
-        w = ca.vertcat(ca.vec(X), ca.vec(Z), ca.vec(U))
+        w = ca.vertcat(*[ca.vec(v) for v in xvars], ca.vec(Z), ca.vec(U))
+        n_mesh = 0 if self.stiffly_accurate else N + 1
         dev = U - ca.repmat(aref, 1, N) if self.objective == "deviation" else U
         J = h * ca.sumsqr(dev)
         t0 = time.perf_counter()
@@ -227,9 +239,9 @@ class Collocation:
         self.build_time_s = time.perf_counter() - t0
         self.nw, self.ng = w.numel(), g.numel()
         lo, hi = self.state_bounds()
-        self.lbw = np.concatenate([np.tile(lo, N + 1 + N * d), np.zeros(nm * N)])
-        self.ubw = np.concatenate([np.tile(hi, N + 1 + N * d), np.ones(nm * N)])
-        self._split = ca.Function("split", [w], [X, Z, U])
+        self.lbw = np.concatenate([np.tile(lo, n_mesh + N * d), np.zeros(nm * N)])
+        self.ubw = np.concatenate([np.tile(hi, n_mesh + N * d), np.ones(nm * N)])
+        self._split = ca.Function("split", [w, P], [X, Z, U])
         self._g = ca.Function("g", [w, P], [g])
 
     def _row_scale(self):
@@ -270,6 +282,12 @@ class Collocation:
             x[arm._sslice[m]] = np.asarray(arm.spindle.settled_state_fun([x[arm._mslice[m]][0], gamma, gamma])).ravel()
         return x
 
+    def unpack(self, w, x0):
+        """States at the mesh (nx x N+1) and collocation points (nx x N*d) and drives
+        (n_muscles x N) of an NLP vector ``w`` whose initial state is ``x0``."""
+        P = np.concatenate([np.asarray(x0, float).ravel(), np.zeros(2 * self.arm.nq + self.nm)])
+        return tuple(np.asarray(v) for v in self._split(w, P))
+
     def times(self):
         """Mesh times (N+1) and collocation-point times (N*d), s."""
         tz = np.array([(k + self.tau[j]) * self.h for k in range(self.N) for j in range(1, self.d + 1)])
@@ -277,8 +295,12 @@ class Collocation:
 
     def pack(self, X, Z, U) -> np.ndarray:
         """The NLP vector from states at the mesh (nx x N+1) and collocation points
-        (nx x N*d) and drives (n_muscles x N)."""
-        return np.concatenate([np.asarray(X, float).ravel(order="F"), np.asarray(Z, float).ravel(order="F"),
+        (nx x N*d) and drives (n_muscles x N).  (Radau: only the first mesh point is a
+        variable; the others are the intervals' last collocation points.)"""
+        X = np.asarray(X, float)
+        if self.stiffly_accurate:
+            X = X[:, :0]
+        return np.concatenate([X.ravel(order="F"), np.asarray(Z, float).ravel(order="F"),
                                np.clip(np.asarray(U, float), 0, 1).ravel(order="F")])
 
     def guess_constant(self, x, alpha) -> np.ndarray:
@@ -288,26 +310,27 @@ class Collocation:
         return self.pack(np.tile(x[:, None], (1, N + 1)), np.tile(x[:, None], (1, N * d)),
                          np.tile(np.asarray(alpha, float)[:, None], (1, N)))
 
-    def guess_transition(self, start: PostureSolution, end: PostureSolution) -> np.ndarray:
-        """Initial guess between two static solutions: joint angles along a minimum-jerk
-        path (10s^3 - 15s^4 + 6s^5, Flash & Hogan 1985, J Neurosci 5:1688; with its speeds), drives blended along the same profile, and every muscle
-        settled at each point for the blended drive -- close to consistent with the
-        dynamics, unlike a straight interpolation of all states."""
-        arm, T = self.arm, self.T
-
-        def at(tn):
-            s = 10 * tn ** 3 - 15 * tn ** 4 + 6 * tn ** 5
-            ds = (30 * tn ** 2 - 60 * tn ** 3 + 30 * tn ** 4) / T
-            al = np.clip(start.alpha + s * (end.alpha - start.alpha), 0, 1)
-            q = start.q + s * (end.q - start.q)
-            x = self.reduce(arm.steady_state(q, al, start.gamma, start.gamma))
-            x[arm.nq:2 * arm.nq] = ds * (end.q - start.q)
-            return x, al
+    def guess_simulated(self, x0, alpha) -> np.ndarray:
+        """Initial guess that satisfies the dynamics: the arm's mechanics integrated (CVODES)
+        from the collocation state ``x0`` under the constant pattern ``alpha`` (in [0, 1]),
+        sampled at every mesh and collocation point.  Under a static solution's pattern the
+        arm settles at its posture (the equilibrium is stable), so for a hold this is the
+        passive answer the optimum refines."""
+        x0 = np.asarray(x0, float).ravel()
+        alpha = np.clip(np.asarray(alpha, float).ravel(), 0, 1)
         tm, tz = self.times()
-        X = np.array([at(t / T)[0] for t in tm]).T
-        Z = np.array([at(t / T)[0] for t in tz]).T
-        U = np.array([at((k + 0.5) / self.N)[1] for k in range(self.N)]).T
-        return self.pack(X, Z, U)
+        grid = np.unique(np.concatenate([tm[1:], tz]))
+        xs, us = ca.SX.sym("x", self.nx), ca.SX.sym("a", self.nm)
+        F = ca.integrator("guess", "cvodes", {"x": xs, "p": us, "ode": self.f(xs, us)}, 0.0, list(grid),
+                          {"reltol": 1e-8, "abstol": 1e-10, "linear_solver": "csparse", "max_num_steps": 100000})
+        try:
+            xg = np.asarray(F(x0=x0, p=alpha)["xf"])
+        except RuntimeError as exc:
+            raise SolverError(f"the simulated initial guess failed: {str(exc).strip().splitlines()[-1]}") from exc
+        at = lambda t: xg[:, np.searchsorted(grid, t - 1e-12)]  # noqa: E731  (t in grid)
+        X = np.column_stack([x0] + [at(t) for t in tm[1:]])
+        Z = np.column_stack([at(t) for t in tz])
+        return self.pack(X, Z, np.tile(alpha[:, None], (1, self.N)))
 
     def guess_from(self, sol: "OCPSolution") -> np.ndarray:
         """Initial guess from another mesh's solution (mesh refinement): states
@@ -316,7 +339,7 @@ class Collocation:
         if sol.colloc.arm is not self.arm or abs(sol.colloc.T - self.T) > 1e-12:
             raise ParameterError("guess_from needs a solution of the same arm and duration T")
         old = sol.colloc
-        X, Z, _ = (np.asarray(v) for v in old._split(sol.w))
+        X, Z, _ = old.unpack(sol.w, sol.x[0])
         tm, tz = old.times()
         order = np.argsort(np.concatenate([tm, tz]), kind="stable")
         ts = np.concatenate([tm, tz])[order]
@@ -363,7 +386,7 @@ class Collocation:
         elapsed = time.perf_counter() - t0
         st = self.solver.stats()
         w = np.asarray(sol["x"]).ravel()
-        X, _, U = (np.asarray(v) for v in self._split(w))
+        X, _, U = self.unpack(w, x0)
         g = np.abs(np.asarray(self._g(w, p)).ravel())
         worst, k0 = [], 0
         for (name, _), n in zip(self.groups, self.group_sizes):
@@ -394,7 +417,7 @@ def _check_static(sol, what):
 
 
 def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -0.035), *,
-                 objective: str = "deviation", **kw):
+                 objective: str = "deviation", guess: str = "simulated", **kw):
     """(a) Hold the posture of a static solution for T s against an initial perturbation.
 
     The arm starts at rest at q + dq (rad) with every muscle settled there under the static
@@ -403,8 +426,14 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
     over the static pattern, integral of sum (alpha - alpha_static)^2.  (In the supported
     arm a posture needs almost no drive, so the absolute least effort, ``"effort"``, is to
     let go and return passively -- a different question, and 10x more IPOPT iterations from
-    the static guess.)  Initial guess: the static solution, constant in time.
-    ``kw``: N, degree, scheme, ipopt of :class:`Collocation`.  Returns (Collocation, OCPSolution)."""
+    the static guess.)  Initial guess from the static solution: ``"simulated"`` (default),
+    the arm released from the perturbed state under the static pattern (it settles back,
+    the equilibrium being stable), or ``"constant"``, the static state held for all t.
+    Measured at 50 intervals, degree 2: 19 iterations from the simulated guess, 68 (12x
+    the time) from the constant one.
+    ``kw``: degree, scheme, ipopt of :class:`Collocation`.  Returns (Collocation, OCPSolution)."""
+    if guess not in ("simulated", "constant"):
+        raise ParameterError(f"guess {guess!r}; expected 'simulated' or 'constant'")
     _check_static(sol, "sol")
     arm = sol.arm
     c = Collocation(arm, N, T, objective=objective, **kw)
@@ -414,7 +443,7 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
         raise ParameterError(f"perturbed posture {np.degrees(q0).round(2).tolist()} deg is outside the joint ranges")
     alpha = np.clip(sol.alpha, 0, 1)
     x0 = c.reduce(arm.steady_state(q0, alpha, sol.gamma, sol.gamma))
-    w0 = c.guess_constant(c.reduce(sol.state()), alpha)
+    w0 = c.guess_simulated(x0, alpha) if guess == "simulated" else c.guess_constant(c.reduce(sol.state()), alpha)
     return c, c.solve(x0, sol.q, alpha_ref=alpha, w0=w0)
 
 
@@ -422,12 +451,17 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
                   objective: str = "effort", **kw):
     """(b) Point-to-point reach from the equilibrium of ``start`` (the arm at rest, muscles
     settled under its pattern) to the posture of ``end``, at rest, in T s; least effort
-    (integral of sum alpha^2) by default.  Initial guess: :meth:`Collocation.guess_transition`
-    between the two static solutions.  Returns (Collocation, OCPSolution)."""
+    (integral of sum alpha^2) by default.  Initial guess: the arm simulated from the start
+    under the end's static pattern (:meth:`Collocation.guess_simulated`; it heads for the end
+    posture, the dynamics hold exactly, only the final conditions are off).  Measured: from a
+    minimum-jerk joint path with the muscles settled along it, IPOPT did not converge within
+    200 s at 25 or 50 intervals, the defects still far from zero.
+    ``kw``: degree, scheme, ipopt of :class:`Collocation`.  Returns (Collocation, OCPSolution)."""
     _check_static(start, "start")
     _check_static(end, "end")
     if start.arm is not end.arm:
         raise ParameterError("start and end must be static solutions of the same VirtualArm object")
     c = Collocation(start.arm, N, T, objective=objective, **kw)
     ref = np.clip(end.alpha, 0, 1) if objective == "deviation" else None
-    return c, c.solve(c.reduce(start.state()), end.q, alpha_ref=ref, w0=c.guess_transition(start, end))
+    x0 = c.reduce(start.state())
+    return c, c.solve(x0, end.q, alpha_ref=ref, w0=c.guess_simulated(x0, end.alpha))

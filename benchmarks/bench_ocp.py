@@ -1,18 +1,21 @@
 """Optimal-control timings: static posture, the 18-pattern stiffness ladder, collocation.
 
-    python benchmarks/bench_ocp.py [--wall-cap SECONDS] [--meshes 25,50,100] [--sharpness K]
+    python benchmarks/bench_ocp.py [--wall-cap SECONDS] [--meshes 25,50,100] [--degrees 1,2]
+                                   [--sharpness K] [--reach-objective effort|deviation]
+                                   [--skip-collocation]
 
 - one static posture solve (solve_posture at B, lambda_min floor 3 N m/rad), NLP built
   once (build time reported separately) -- IPOPT time and iterations, median of 5;
 - the whole ladder of problems/stiffness_ladder.toml (3 capacities + 18 patterns), IPOPT
   time and wall time (no forward checks);
-- direct collocation (Radau, degree 1, on the arm at collocation.SHARPNESS unless
-  ``--sharpness``): (a) hold B for 0.5 s against a 2 deg perturbation (least extra drive,
-  static guess), (b) reach A -> B in 0.8 s (``--reach-objective``, default least effort;
-  transition guess), at 10, 25, 50, 100 intervals, each IPOPT call capped at ``--wall-cap`` s
-  (IPOPT max_wall_time); the status is printed, so a cap hit shows as
-  Maximum_WallTime_Exceeded, never as a time.  A solved plan is re-simulated with CVODES and
-  the largest distance between planned and simulated hand paths is printed.
+- direct collocation (Radau IIA of each ``--degrees``, the arm at collocation.SHARPNESS
+  unless ``--sharpness``): (a) hold B for 0.5 s against a 2 deg perturbation (least extra
+  drive, static guess), (b) reach A -> B in 0.8 s (``--reach-objective``, default least
+  effort; guess simulated under B's static pattern), at each of ``--meshes`` intervals,
+  each IPOPT call capped at ``--wall-cap`` s (IPOPT max_wall_time): the status is printed,
+  so a cap hit shows as Maximum_WallTime_Exceeded, never as a time.  A solved plan is
+  re-simulated with CVODES and the largest distance between planned and simulated hand
+  paths is printed.
 Targets (issue 7): ladder < 2 s; hold at 50 intervals < 5 s; reach at 50 intervals < 10 s.
 For scale: OpenSim Moco ~30 s (hold) and 45-55 s (reach) at 50 intervals on a comparable arm.
 """
@@ -32,8 +35,9 @@ from armocp import problems
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--wall-cap", type=float, default=60.0)
-    ap.add_argument("--meshes", default="10,25,50,100")
+    ap.add_argument("--wall-cap", type=float, default=120.0)
+    ap.add_argument("--meshes", default="25,50,100")
+    ap.add_argument("--degrees", default="1,2")
     ap.add_argument("--sharpness", type=float, default=collocation.SHARPNESS)
     ap.add_argument("--reach-objective", default="effort", choices=("effort", "deviation"))
     ap.add_argument("--skip-collocation", action="store_true")
@@ -77,22 +81,23 @@ def main():
     cap = {"max_wall_time": args.wall_cap}
     for N in [int(v) for v in args.meshes.split(",")]:
         for name in ("hold", "reach"):
-            t = time.perf_counter()
-            try:
-                if name == "hold":
-                    c, s = collocation.hold_problem(B, T=0.5, N=N, ipopt=cap)
-                else:
-                    c, s = collocation.reach_problem(A, B, T=0.8, N=N, ipopt=cap, objective=args.reach_objective)
-                status, iters, tip = s.status, s.iterations, s.time_s
-                extra = (f"objective ({c.objective}) {s.objective:.4g} s; re-simulated hand path within "
-                         f"{1000 * s.hand_error().max():.2f} mm of the plan")
-            except SolverError as exc:
-                s = exc.result
-                status, iters, tip = s.status, s.iterations, s.time_s
-                extra = f"max defect {s.max_defect:.2e}"
-            print(f"collocation {name:5s} N = {N:3d} ({s.n_variables} variables, sharpness {args.sharpness:g}): "
-                  f"{status}, {iters} iterations, IPOPT {tip:.1f} s, total {time.perf_counter() - t:.1f} s; {extra}",
-                  flush=True)
+            for d in [int(v) for v in args.degrees.split(",")]:
+                t = time.perf_counter()
+                try:
+                    if name == "hold":
+                        c, s = collocation.hold_problem(B, T=0.5, N=N, degree=d, ipopt=cap)
+                    else:
+                        c, s = collocation.reach_problem(A, B, T=0.8, N=N, degree=d, ipopt=cap,
+                                                         objective=args.reach_objective)
+                    extra = (f"objective ({c.objective}) {s.objective:.5g} s; re-simulated hand path within "
+                             f"{1000 * s.hand_error().max():.3f} mm of the plan")
+                except SolverError as exc:
+                    s = exc.result
+                    extra = f"max defect {s.max_defect:.2e}"
+                per_it = 1000 * s.time_s / max(s.iterations, 1)
+                print(f"collocation {name:5s} N = {N:3d} degree {d} ({s.n_variables} variables): {s.status}, "
+                      f"{s.iterations} iterations, IPOPT {s.time_s:.1f} s ({per_it:.0f} ms/iteration), "
+                      f"total {time.perf_counter() - t:.1f} s; {extra}", flush=True)
 
 
 if __name__ == "__main__":

@@ -36,8 +36,8 @@ def _defects_of_simulation(arm, x0, alpha, T, N):
     w = c.pack(Xm, at(tz), np.tile(alpha[:, None], (1, N)))
     p = np.concatenate([c.reduce(x0), Xm[:arm.nq, -1], Xm[arm.nq:2 * arm.nq, -1], np.zeros(c.nm)])
     g = np.abs(np.asarray(c._g(w, p)).ravel())
-    n_coll, n_cont = c.group_sizes[:2]
-    return g[:n_coll].max(), g[n_coll:n_coll + n_cont].max(), g[n_coll + n_cont:].max()
+    n_coll = c.group_sizes[0]
+    return g[:n_coll].max(), g[n_coll:].max()
 
 
 def test_transcription_agrees_with_the_integrator(arm, posture_B):
@@ -47,9 +47,9 @@ def test_transcription_agrees_with_the_integrator(arm, posture_B):
     then driven 0.1 above the static pattern for 0.2 s."""
     x0 = arm.steady_state(posture_B.q + np.radians([2.0, -2.0]), posture_B.alpha, 0.3, 0.3)
     alpha = np.clip(posture_B.alpha + 0.1, 0, 1)
-    d20, cont, bc = _defects_of_simulation(arm, x0, alpha, 0.2, 20)
-    d40, _, _ = _defects_of_simulation(arm, x0, alpha, 0.2, 40)
-    assert cont < 1e-12 and bc < 1e-12          # sampled from one trajectory: exact by construction
+    d20, bc = _defects_of_simulation(arm, x0, alpha, 0.2, 20)
+    d40, _ = _defects_of_simulation(arm, x0, alpha, 0.2, 40)
+    assert bc < 1e-12          # boundary conditions sampled from the same trajectory: exact
     # halving h must shrink the defects at least 4x (second order); the smooth rise/fall
     # switch of the activation filters keeps Radau IIA from its full order
     assert d40 < d20 / 4, (d20, d40)
@@ -57,33 +57,45 @@ def test_transcription_agrees_with_the_integrator(arm, posture_B):
 
 @pytest.fixture(scope="module")
 def hold25(posture_B):
-    return co.hold_problem(posture_B, T=0.5, N=25)
+    return co.hold_problem(posture_B, T=0.5, N=25, guess="constant")
 
 
-def test_hold_converges_from_the_static_guess(arm, posture_B, hold25):
-    """(a) Hold B for 0.5 s after a 2 deg perturbation: IPOPT converges from the static
-    solution held constant, the plan meets its boundary conditions and bounds, and the
-    re-simulated arm (CVODES, spindles included) follows the plan, the closer the finer the
-    mesh (implicit Euler: first order)."""
-    c, s = hold25
+def _check_plan(c, s, x0_q, q_final):
+    """Boundary conditions, bounds and re-simulation of a solved plan (SI units)."""
+    arm = c.arm
     assert s.success and s.status == "Solve_Succeeded"
     assert s.max_defect < 1e-8
-    np.testing.assert_allclose(s.x[-1, :arm.nq], posture_B.q, atol=1e-8)
+    np.testing.assert_allclose(s.x[0, :arm.nq], x0_q, atol=1e-12)
+    np.testing.assert_allclose(s.x[-1, :arm.nq], q_final, atol=1e-8)
     np.testing.assert_allclose(s.x[-1, arm.nq:2 * arm.nq], 0.0, atol=1e-8)
-    np.testing.assert_allclose(s.x[0, :arm.nq], posture_B.q + np.array([0.035, -0.035]), atol=1e-10)
     assert np.all(s.alpha >= -1e-8) and np.all(s.alpha <= 1 + 1e-8)
     lo, hi = c.state_bounds()
     assert np.all(s.x >= lo - 1e-8) and np.all(s.x <= hi + 1e-8)
     sim = s.resimulate()
     assert sim.status == "ok"
-    # the plan and its re-simulation start at the same hand position; the 2 deg perturbation
-    # is 12-15 mm at the hand, the plan's first-order error a fraction of it, halving with h
-    err = s.hand_error(sim)
+    return s.hand_error(sim)
+
+
+def test_hold_converges_from_the_static_guess(arm, posture_B, hold25):
+    """(a) Hold B for 0.5 s after a 2 deg perturbation: IPOPT converges from the static
+    solution held constant, the plan meets its boundary conditions and bounds, and the
+    re-simulated arm (CVODES, spindles included) follows the plan within 1 mm (issue 7)."""
+    c, s = hold25
+    err = _check_plan(c, s, posture_B.q + np.array([0.035, -0.035]), posture_B.q)
+    # the 2 deg perturbation is 12-15 mm at the hand; the plan and its re-simulation start
+    # at the same point and stay together
     assert err[0] < 1e-9
-    assert err.max() < 0.005, err.max()
-    _, s50 = co.hold_problem(posture_B, T=0.5, N=50)
-    assert s50.success
-    assert s50.hand_error().max() < 0.7 * err.max()
+    assert err.max() < 1e-3, err.max()
+
+
+def test_hold_from_the_simulated_guess_reaches_the_same_optimum(arm, posture_B, hold25):
+    """The default guess (the arm released under the static pattern) leads to the optimum
+    found from the constant guess: same objective, same drives."""
+    _, s0 = hold25
+    c, s = co.hold_problem(posture_B, T=0.5, N=25)
+    assert s.success
+    assert s.objective == pytest.approx(s0.objective, rel=1e-6)
+    np.testing.assert_allclose(s.alpha, s0.alpha, atol=1e-5)
 
 
 def test_mesh_refinement_guess_keeps_the_coarse_plan(arm, hold25):
@@ -91,7 +103,7 @@ def test_mesh_refinement_guess_keeps_the_coarse_plan(arm, hold25):
     coarse solution's, and each coarse interval's drive is held by its two halves."""
     _, s = hold25
     fine = co.Collocation(arm, 50, 0.5, objective="deviation")
-    X, _, U = (np.asarray(v) for v in fine._split(fine.guess_from(s)))
+    X, _, U = fine.unpack(fine.guess_from(s), s.x[0])
     np.testing.assert_allclose(X[:, ::2].T, s.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(U[:, 0::2].T, s.alpha, atol=1e-12)
     np.testing.assert_allclose(U[:, 1::2].T, s.alpha, atol=1e-12)
