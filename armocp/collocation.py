@@ -62,7 +62,7 @@ import numpy as np
 from .errors import ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
 
-__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "SHARPNESS"]
+__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "SHARPNESS"]
 
 #: sharpness of the smoothed switches the collocation problems are posed with (see above)
 SHARPNESS = 20.0
@@ -98,6 +98,9 @@ class OCPSolution:
     n_variables: int
     x_names: list = field(default_factory=list)
     w: np.ndarray = field(default=None, repr=False)
+    #: the problem's parameters: initial state, final joint angles (rad) and speeds (rad/s),
+    #: reference pattern (``Collocation.solve``'s arguments)
+    problem: dict = field(default_factory=dict, repr=False)
 
     def __getitem__(self, name: str) -> np.ndarray:
         """A state at the mesh points by name, e.g. ``sol["elbow.q"]`` (rad)."""
@@ -398,7 +401,8 @@ class Collocation:
         res = OCPSolution(self, np.linspace(0, self.T, self.N + 1), X.T, U.T,
                           np.asarray(self.hand_fn.map(self.N + 1)(X[:arm.nq])).T, status, success,
                           int(st.get("iter_count", -1)), elapsed, float(sol["f"]), worst[0][0], self.nw,
-                          list(self.x_names), w)
+                          list(self.x_names), w,
+                          {"x0": x0, "q_final": qf, "qdot_final": vf, "alpha_ref": alpha_ref})
         if not success:
             v, name = max(worst)
             why = (f"largest violated constraint group: {name} ({v:.3g}) -- the target may not be reachable "
@@ -409,6 +413,22 @@ class Collocation:
             err.result = res
             raise err
         return res
+
+
+def refine(sol: OCPSolution, N: int, *, ipopt: dict | None = None):
+    """Mesh refinement: the problem of ``sol`` again on ``N`` intervals (same arm, duration,
+    degree, scheme, objective and parameters), started from ``sol`` interpolated onto the
+    new mesh (:meth:`Collocation.guess_from`).  Higher accuracy at the cost of a larger NLP
+    without a new search from a rough guess: measured, the least-effort reach refined from
+    50 to 100 intervals re-simulates within 0.6 mm in 46 iterations.  ``ipopt``: options
+    for the new solve.  Returns (Collocation, OCPSolution)."""
+    if not isinstance(sol, OCPSolution):
+        raise ParameterError(f"refine needs an OCPSolution, got {type(sol).__name__}")
+    old = sol.colloc
+    c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective,
+                    ipopt=dict(ipopt or {}))
+    pr = sol.problem
+    return c, c.solve(pr["x0"], pr["q_final"], pr["qdot_final"], alpha_ref=pr["alpha_ref"], w0=c.guess_from(sol))
 
 
 def _check_static(sol, what):

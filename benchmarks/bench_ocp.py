@@ -15,7 +15,7 @@
   each IPOPT call capped at ``--wall-cap`` s (IPOPT max_wall_time): the status is printed,
   so a cap hit shows as Maximum_WallTime_Exceeded, never as a time.  A solved plan is
   re-simulated with CVODES and the largest distance between planned and simulated hand
-  paths is printed.
+  paths is printed; the reach solved at 50 intervals is then refined to 100 (``--refine``).
 Targets (issue 7): ladder < 2 s; hold at 50 intervals < 5 s; reach at 50 intervals < 10 s.
 For scale: OpenSim Moco ~30 s (hold) and 45-55 s (reach) at 50 intervals on a comparable arm.
 """
@@ -38,6 +38,7 @@ def main():
     ap.add_argument("--wall-cap", type=float, default=120.0)
     ap.add_argument("--meshes", default="25,50,100")
     ap.add_argument("--degrees", default="1,2")
+    ap.add_argument("--refine", default="50:100", help="refine the reach solved at the first mesh to the second")
     ap.add_argument("--sharpness", type=float, default=collocation.SHARPNESS)
     ap.add_argument("--reach-objective", default="effort", choices=("effort", "deviation"))
     ap.add_argument("--skip-collocation", action="store_true")
@@ -79,6 +80,7 @@ def main():
     A = ocp.solve_posture(carm, qA, stiffness=4.0)
     B = ocp.solve_posture(carm, qB, stiffness=2.0)
     cap = {"max_wall_time": args.wall_cap}
+    solved = {}
     for N in [int(v) for v in args.meshes.split(",")]:
         for name in ("hold", "reach"):
             for d in [int(v) for v in args.degrees.split(",")]:
@@ -89,6 +91,7 @@ def main():
                     else:
                         c, s = collocation.reach_problem(A, B, T=0.8, N=N, degree=d, ipopt=cap,
                                                          objective=args.reach_objective)
+                    solved[(name, N, d)] = s
                     extra = (f"objective ({c.objective}) {s.objective:.5g} s; re-simulated hand path within "
                              f"{1000 * s.hand_error().max():.3f} mm of the plan")
                 except SolverError as exc:
@@ -98,6 +101,17 @@ def main():
                 print(f"collocation {name:5s} N = {N:3d} degree {d} ({s.n_variables} variables): {s.status}, "
                       f"{s.iterations} iterations, IPOPT {s.time_s:.1f} s ({per_it:.0f} ms/iteration), "
                       f"total {time.perf_counter() - t:.1f} s; {extra}", flush=True)
+    coarse, fine = (int(v) for v in args.refine.split(":"))
+    for (name, N, d), s in solved.items():
+        if name == "reach" and N == coarse:
+            try:
+                c, r = collocation.refine(s, fine, ipopt=cap)
+                extra = f"re-simulated hand path within {1000 * r.hand_error().max():.3f} mm of the plan"
+            except SolverError as exc:
+                r, extra = exc.result, f"max defect {exc.result.max_defect:.2e}"
+            print(f"collocation reach refined {coarse} -> {fine} intervals, degree {d}: {r.status}, "
+                  f"{r.iterations} iterations, IPOPT {r.time_s:.1f} s; objective {r.objective:.5g} s; {extra}",
+                  flush=True)
 
 
 if __name__ == "__main__":
