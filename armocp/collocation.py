@@ -420,8 +420,11 @@ def refine(sol: OCPSolution, N: int, *, ipopt: dict | None = None):
     degree, scheme, objective and parameters), started from ``sol`` interpolated onto the
     new mesh (:meth:`Collocation.guess_from`).  Higher accuracy at the cost of a larger NLP
     without a new search from a rough guess: measured, the least-effort reach refined from
-    50 to 100 intervals re-simulates within 0.6 mm in 46 iterations.  ``ipopt``: options
-    for the new solve.  Returns (Collocation, OCPSolution)."""
+    50 to 100 intervals re-simulates within 0.6 mm in 46 iterations (55 s).  Not robust
+    yet: IPOPT starts without the coarse multipliers, and in one of six measured runs (from
+    a coarse plan with the same objective to 5 digits) it wandered off (272 iterations,
+    defects 23, stopped at 300 s).  ``ipopt``: options for the new solve.  Returns (Collocation,
+    OCPSolution)."""
     if not isinstance(sol, OCPSolution):
         raise ParameterError(f"refine needs an OCPSolution, got {type(sol).__name__}")
     old = sol.colloc
