@@ -30,7 +30,9 @@ the mesh algebra as products with constant sparse matrices.  The fascicle-speed 
 divided by F0/(m_eff L0): they become the muscle-mass force balance in implicit form,
 (m_eff L0/F0) dV/dt = F_SE - F_CE, in F0, instead of rows with coefficients ~1e5.
 MUMPS runs with pivot tolerance 1e-2 (IPOPT's default 1e-6 let it misjudge the inertia of
-these KKT systems: 1e7-1e14 Hessian regularisation and stalls at feasible points).
+these KKT systems: 1e7-1e14 Hessian regularisation and stalls at feasible points), and the
+constraint block is always regularised (IPOPT's ``perturb_always_cd``; measured on the hold
+at 50 intervals: 19 iterations with it, 31 and 2.5x the time without).
 
 Objectives: ``"effort"`` -- the integral of sum alpha^2 (s); ``"deviation"`` -- the integral
 of sum (alpha - alpha_ref)^2 from a reference pattern (a static solution's), the least
@@ -71,7 +73,8 @@ SHARPNESS = 20.0
 STATE_BOUNDS = {"fint": (-0.5, 2.5), "feff": (-0.5, 2.5), "Y": (0.0, 1.05), "sag": (0.5, 2.0),
                 "Vce": (-10.0, 10.0), "qdot": (-20.0, 20.0)}
 IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print_level": 0,
-                  "linear_solver": "mumps", "mumps_pivtol": 1e-2, "sb": "yes", "mu_strategy": "adaptive"}
+                  "linear_solver": "mumps", "mumps_pivtol": 1e-2, "perturb_always_cd": "yes", "sb": "yes",
+                  "mu_strategy": "adaptive"}
 
 
 @dataclass
@@ -225,9 +228,7 @@ class Collocation:
         cont = ca.mtimes(W, sp(np.kron(np.eye(N), D.reshape(-1, 1)))) - X[:, 1:]
         self.groups = [("collocation defects", ca.vec(coll))]
         if not self.stiffly_accurate:
-            self.groups.append(("continuity", ca.vec(cont)))
-        else:
-            self.groups.append(("initial state", X[:, 0] - x0p))
+            self.groups += [("continuity", ca.vec(cont)), ("initial state", X[:, 0] - x0p)]
         self.groups += [("final joint angles (rad)", X[:arm.nq, N] - qf),
                         ("final joint speeds (rad/s)", X[arm.nq:2 * arm.nq, N] - vf)]
         g = ca.vertcat(*[e for _, e in self.groups])

@@ -171,3 +171,20 @@ def test_bad_solve_inputs_are_refused(arm, posture_B):
         c.solve(x0, posture_B.q, alpha_ref=np.full(6, 1.5))
     with pytest.raises(ParameterError, match="PostureSolution"):
         co.hold_problem("B")
+
+
+@pytest.mark.parametrize("scheme", ["radau", "legendre"])
+def test_every_constraint_row_depends_on_the_variables(arm, scheme):
+    """No constant (0 = 0) rows, which would make the KKT system singular, and the initial
+    state is imposed in both transcriptions: as rows (Legendre) or by construction (Radau,
+    whose first mesh state is the parameter itself)."""
+    c = co.Collocation(arm, 3, 0.1, scheme=scheme)
+    jac = c.solver.get_function("nlp_jac_g").sparsity_out(1)
+    rows_with_entries = np.unique(np.asarray(jac.get_triplet()[0]))
+    assert rows_with_entries.size == c.ng
+    names = [n for n, _ in c.groups]
+    assert ("initial state" in names) == (scheme == "legendre")
+    x0 = np.linspace(0.1, 1.0, c.nx)
+    X, _, _ = c.unpack(c.guess_constant(x0 + 1.0, np.zeros(c.nm)), x0)
+    if scheme == "radau":
+        np.testing.assert_array_equal(X[:, 0], x0)
