@@ -225,9 +225,9 @@ class Collocation:
         F = self.f.map(N * d, "serial")(Z, Urep)
         scale = ca.repmat(ca.DM(self._row_scale()), 1, N * d)
         coll = (ca.mtimes(W, sp(np.kron(np.eye(N), C[:, 1:]))) - h * F) / (h * scale)
-        cont = ca.mtimes(W, sp(np.kron(np.eye(N), D.reshape(-1, 1)))) - X[:, 1:]
         self.groups = [("collocation defects", ca.vec(coll))]
         if not self.stiffly_accurate:
+            cont = ca.mtimes(W, sp(np.kron(np.eye(N), D.reshape(-1, 1)))) - X[:, 1:]
             self.groups += [("continuity", ca.vec(cont)), ("initial state", X[:, 0] - x0p)]
         self.groups += [("final joint angles (rad)", X[:arm.nq, N] - qf),
                         ("final joint speeds (rad/s)", X[arm.nq:2 * arm.nq, N] - vf)]
@@ -429,8 +429,7 @@ def refine(sol: OCPSolution, N: int, *, ipopt: dict | None = None):
     if not isinstance(sol, OCPSolution):
         raise ParameterError(f"refine needs an OCPSolution, got {type(sol).__name__}")
     old = sol.colloc
-    c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective,
-                    ipopt=dict(ipopt or {}))
+    c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective, ipopt=ipopt)
     pr = sol.problem
     return c, c.solve(pr["x0"], pr["q_final"], pr["qdot_final"], alpha_ref=pr["alpha_ref"], w0=c.guess_from(sol))
 
