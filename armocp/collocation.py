@@ -29,6 +29,12 @@ Dynamics are the arm's own ``f(x, u)`` -- one SX graph mapped over all collocati
 the mesh algebra as products with constant sparse matrices.  The fascicle-speed defects are
 divided by F0/(m_eff L0): they become the muscle-mass force balance in implicit form,
 (m_eff L0/F0) dV/dt = F_SE - F_CE, in F0, instead of rows with coefficients ~1e5.
+IPOPT gets the constraint Jacobian and the Lagrangian Hessian assembled from one interval's
+SX derivatives mapped over the mesh (:meth:`Collocation._derivatives`; equal to CasADi's AD
+of the whole NLP, tested): measured on the reach at 50 intervals, 41 ms per Hessian and 15
+ms per Jacobian, against 158 and 86 ms from AD through the mapped MX graph.  The rest of an
+iteration is MUMPS (about 0.3 s at 50 intervals: about three factorisations, the inertia
+corrections, of a 21 000-row KKT system with 2.5 million entries in its factors).
 MUMPS runs with pivot tolerance 1e-2 (IPOPT's default 1e-6 let it misjudge the inertia of
 these KKT systems: 1e7-1e14 Hessian regularisation and stalls at feasible points), and the
 constraint block is always regularised (IPOPT's ``perturb_always_cd``; measured on the hold
@@ -222,24 +228,31 @@ class Collocation:
         sp = lambda a: ca.sparsify(ca.DM(a))  # noqa: E731
         W = ca.mtimes(X[:, :N], sp(E0)) + ca.mtimes(Z, sp(E1))
         Urep = ca.mtimes(U, sp(Er))                                  # alpha at every point
+        # the dynamics enter through a placeholder first: with it free, the defects are
+        # linear in w and their Jacobian is the constant mesh algebra (see _derivatives)
+        Fs = ca.MX.sym("F", nx, N * d)
         F = self.f.map(N * d, "serial")(Z, Urep)
         scale = ca.repmat(ca.DM(self._row_scale()), 1, N * d)
-        coll = (ca.mtimes(W, sp(np.kron(np.eye(N), C[:, 1:]))) - h * F) / (h * scale)
+        coll = (ca.mtimes(W, sp(np.kron(np.eye(N), C[:, 1:]))) - h * Fs) / (h * scale)
         self.groups = [("collocation defects", ca.vec(coll))]
         if not self.stiffly_accurate:
             cont = ca.mtimes(W, sp(np.kron(np.eye(N), D.reshape(-1, 1)))) - X[:, 1:]
             self.groups += [("continuity", ca.vec(cont)), ("initial state", X[:, 0] - x0p)]
         self.groups += [("final joint angles (rad)", X[:arm.nq, N] - qf),
                         ("final joint speeds (rad/s)", X[arm.nq:2 * arm.nq, N] - vf)]
-        g = ca.vertcat(*[e for _, e in self.groups])
-        self.group_sizes = [e.numel() for _, e in self.groups]
         w = ca.vertcat(*[ca.vec(v) for v in xvars], ca.vec(Z), ca.vec(U))
         n_mesh = 0 if self.stiffly_accurate else N + 1
+        # constant: the rows are linear in w while the dynamics are a free placeholder
+        K = ca.evalf(ca.substitute(ca.jacobian(ca.vertcat(*[e for _, e in self.groups]), w), P, ca.DM.zeros(P.shape)))
+        self.groups = [(name, ca.substitute(e, Fs, F)) for name, e in self.groups]
+        g = ca.vertcat(*[e for _, e in self.groups])
+        self.group_sizes = [e.numel() for _, e in self.groups]
         dev = U - ca.repmat(aref, 1, N) if self.objective == "deviation" else U
         J = h * ca.sumsqr(dev)
         t0 = time.perf_counter()
+        jac_g, hess_lag = self._derivatives(w, P, g, J, ca.sparsify(K), n_mesh)
         self.solver = ca.nlpsol("collocation", "ipopt", {"x": w, "p": P, "f": J, "g": g},
-                                {"ipopt": ipopt, "print_time": False})
+                                {"ipopt": ipopt, "print_time": False, "jac_g": jac_g, "hess_lag": hess_lag})
         self.build_time_s = time.perf_counter() - t0
         self.nw, self.ng = w.numel(), g.numel()
         lo, hi = self.state_bounds()
@@ -247,6 +260,58 @@ class Collocation:
         self.ubw = np.concatenate([np.tile(hi, n_mesh + N * d), np.ones(nm * N)])
         self._split = ca.Function("split", [w, P], [X, Z, U])
         self._g = ca.Function("g", [w, P], [g])
+        self.nlp = {"x": w, "p": P, "f": J, "g": g}     # the NLP as MX expressions (for checks)
+
+    def _derivatives(self, w, P, g, J, K, n_mesh):
+        """Constraint Jacobian and Lagrangian Hessian assembled from one interval's SX
+        derivatives, mapped over the mesh.
+
+        Only the dynamics -F(z, u)/s in the defects are nonlinear; the mesh algebra, the
+        boundary rows and the objective are linear or quadratic, so their derivatives are
+        constant matrices (``K``: the Jacobian of the defects with the dynamics as a free
+        placeholder).  The dynamics' part is block
+        diagonal, one block per interval ([Z_k; alpha_k], the d points share alpha_k).
+        CasADi's own AD of the mapped MX graph gives the same matrices (tested) at 4-6x
+        the cost per call (measured at 50 intervals: Hessian 158 vs 41 ms, Jacobian 86 vs
+        15 ms); the interval's derivatives in SX are plain sparse expression graphs, built
+        once (about 2 s).  The mapped outputs are the blocks side
+        by side, whose nonzeros are in the order of the block-diagonal matrix: a sparsity
+        cast places them."""
+        N, d, nx, nm = self.N, self.d, self.nx, self.nm
+        zk, uk, lk = ca.SX.sym("z", nx * d), ca.SX.sym("a", nm), ca.SX.sym("lam", nx * d)
+        inv_s = ca.DM(1.0 / self._row_scale())
+        Fk = ca.vertcat(*[-self.f(zk[j * nx:(j + 1) * nx], uk) * inv_s for j in range(d)])
+        v = ca.vertcat(zk, uk)
+        Hk = ca.hessian(ca.dot(lk, Fk), v)[0]
+        nz = nx * d
+        blocks = {"Jz": ca.jacobian(Fk, zk), "Ja": ca.jacobian(Fk, uk),
+                  "Hzz": ca.triu(Hk[:nz, :nz]), "Hza": Hk[:nz, nz:], "Haa": ca.triu(Hk[nz:, nz:])}
+        nX, nZ, nU = n_mesh * nx, N * nz, N * nm     # layout of w: [mesh points (Legendre); Z; U]
+        Zw, Uw = ca.reshape(w[nX:nX + nZ], nz, N), ca.reshape(w[nX + nZ:], nm, N)
+        ng = g.numel()
+        lam_g, lam_f = ca.MX.sym("lam_g", ng), ca.MX.sym("lam_f")
+        Lw = ca.reshape(lam_g[:nZ], nz, N)        # the defects come first, point-major like Z
+
+        def mapped(name, args, outs):
+            # one SX function per interval mapped over the mesh; each output cast onto the
+            # block-diagonal pattern of its N blocks
+            fn = ca.Function(name, [zk, uk, lk][:len(args)], [blocks[n] for n in outs], {"cse": True})
+            res = fn.map(N, "serial")(*args)
+            res = res if isinstance(res, (list, tuple)) else [res]
+            return [ca.sparsity_cast(r, ca.diagcat(*[blocks[n].sparsity()] * N)) for r, n in zip(res, outs)]
+
+        Jz, Ja = mapped("interval_jacobian", [Zw, Uw], ["Jz", "Ja"])
+        Hzz, Hza, Haa = mapped("interval_hessian", [Zw, Uw, Lw], ["Hzz", "Hza", "Haa"])
+        jac = ca.vertcat(ca.horzcat(ca.MX(nZ, nX), Jz, Ja), ca.MX(ng - nZ, nX + nZ + nU)) + K
+        w0, p0 = np.zeros(w.numel()), np.zeros(P.numel())
+        Hobj = ca.sparsify(ca.Function("hobj", [w, P], [ca.triu(ca.hessian(J, w)[0])])(w0, p0))
+        hess = ca.blockcat([[ca.MX(nX, nX), ca.MX(nX, nZ), ca.MX(nX, nU)],
+                            [ca.MX(nZ, nX), Hzz, Hza],
+                            [ca.MX(nU, nX), ca.MX(nU, nZ), Haa]]) + lam_f * Hobj
+        jac_g = ca.Function("nlp_jac_g", [w, P], [g, jac], ["x", "p"], ["g", "jac_g_x"])
+        hess_lag = ca.Function("nlp_hess_l", [w, P, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
+                               ["hess_gamma_x_x"])
+        return jac_g, hess_lag
 
     def _row_scale(self):
         # divide each fascicle-speed defect by F0/(m_eff L0) (L0/s^2 per F0): the stiff

@@ -188,3 +188,32 @@ def test_every_constraint_row_depends_on_the_variables(arm, scheme):
     X, _, _ = c.unpack(c.guess_constant(x0 + 1.0, np.zeros(c.nm)), x0)
     if scheme == "radau":
         np.testing.assert_array_equal(X[:, 0], x0)
+
+
+@pytest.mark.parametrize("scheme, objective", [("radau", "effort"), ("legendre", "deviation")])
+def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective):
+    """The constraint Jacobian and Lagrangian Hessian IPOPT uses are assembled from one
+    interval's SX derivatives (sparsity casts, constant mesh algebra); CasADi's own AD of the
+    whole MX graph of the NLP is the independent reference.  At a random point inside the
+    bounds, random multipliers."""
+    import casadi as ca
+
+    c = co.Collocation(arm, 4, 0.3, scheme=scheme, objective=objective)
+    rng = np.random.default_rng(7)
+    lo, hi = c.lbw.copy(), c.ubw.copy()
+    lo[~np.isfinite(lo)], hi[~np.isfinite(hi)] = -1.0, 1.0
+    w = lo + (hi - lo) * rng.uniform(0.3, 0.7, c.nw)
+    p = np.concatenate([c.reduce(arm.steady_state(np.radians([50.0, 70.0]), np.full(6, 0.2), 0.3, 0.3)),
+                        np.radians([40.0, 80.0]), [0.1, -0.2], rng.uniform(0, 1, c.nm)])
+    lam_g, lam_f = rng.normal(size=c.ng), 0.7
+    nlp = c.nlp
+    ref = ca.Function("ref", [nlp["x"], nlp["p"]],
+                      [ca.jacobian(nlp["g"], nlp["x"]),
+                       ca.triu(ca.hessian(lam_f * nlp["f"] + ca.dot(ca.DM(lam_g), nlp["g"]), nlp["x"])[0])])
+    J_ref, H_ref = (ca.densify(m).full() for m in ref(w, p))
+    g, J = c.solver.get_function("nlp_jac_g")(w, p)
+    H = c.solver.get_function("nlp_hess_l")(w, p, lam_f, lam_g)
+    np.testing.assert_allclose(np.asarray(g).ravel(), np.asarray(c._g(w, p)).ravel(), rtol=0, atol=1e-12)
+    for mine, want in ((ca.densify(J).full(), J_ref), (ca.densify(H).full(), H_ref)):
+        assert np.abs(want).max() > 1.0            # not a comparison of zeros
+        np.testing.assert_allclose(mine, want, rtol=0, atol=1e-12 * np.abs(want).max())
