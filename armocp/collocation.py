@@ -81,6 +81,11 @@ STATE_BOUNDS = {"fint": (-0.5, 2.5), "feff": (-0.5, 2.5), "Y": (0.0, 1.05), "sag
 IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print_level": 0,
                   "linear_solver": "mumps", "mumps_pivtol": 1e-2, "perturb_always_cd": "yes", "sb": "yes",
                   "mu_strategy": "adaptive"}
+#: IPOPT options of a warm start (:func:`refine`): the given multipliers, a barrier
+#: parameter of 1e-2 (measured on the reach refined from 10 to 50 intervals: 40 iterations
+#: at mu_init 1e-2..1e-1, 51 at 1e-3, 66 at 1e-6; 80 without the multipliers)
+WARM_START = {"warm_start_init_point": "yes", "mu_init": 1e-2, "warm_start_bound_push": 1e-2,
+              "warm_start_mult_bound_push": 1e-2}
 
 
 @dataclass
@@ -110,6 +115,22 @@ class OCPSolution:
     #: the problem's parameters: initial state, final joint angles (rad) and speeds (rad/s),
     #: reference pattern (``Collocation.solve``'s arguments)
     problem: dict = field(default_factory=dict, repr=False)
+    #: IPOPT's multipliers of the bounds and the constraints (for warm starts)
+    lam_x: np.ndarray = field(default=None, repr=False)
+    lam_g: np.ndarray = field(default=None, repr=False)
+    #: every IPOPT solve that led to this plan, coarse meshes first: dicts of N, status,
+    #: iterations, time_s, objective (see :func:`refine`, :func:`reach_problem`)
+    stages: list = field(default_factory=list, repr=False)
+
+    @property
+    def total_time_s(self) -> float:
+        """IPOPT wall time (s) of all :attr:`stages`."""
+        return float(sum(st["time_s"] for st in self.stages))
+
+    @property
+    def total_iterations(self) -> int:
+        """IPOPT iterations of all :attr:`stages`."""
+        return int(sum(st["iterations"] for st in self.stages))
 
     def __getitem__(self, name: str) -> np.ndarray:
         """A state at the mesh points by name, e.g. ``sol["elbow.q"]`` (rad)."""
@@ -421,12 +442,78 @@ class Collocation:
         k = np.minimum((mid / old.h).astype(int), old.N - 1)   # the old interval holding each midpoint
         return self.pack(interp(tm_new), interp(tz_new), sol.alpha[k].T)
 
+    def _weights(self):
+        # quadrature weights of the collocation points on [0, 1] (integrals of their
+        # Lagrange polynomials): a defect multiplier is h * weight * costate
+        tau = self.tau[1:]
+        b = np.zeros(self.d)
+        for j in range(self.d):
+            p = np.poly1d([1.0])
+            for m in range(self.d):
+                if m != j:
+                    p *= np.poly1d([1.0, -tau[m]]) / (tau[j] - tau[m])
+            b[j] = np.polyint(p)(1.0)
+        return b
+
+    def multipliers_from(self, sol: "OCPSolution"):
+        """Initial multipliers (lam_x, lam_g) from another mesh's solution, for a warm start.
+
+        A defect multiplier approximates h * b_j * p(t) (quadrature weight b_j, costate p)
+        and so does a collocation state's or a drive's bound multiplier (with h alone for
+        the drive): each is divided by its old h * b_j, interpolated in time as a costate
+        and multiplied by the new h * b_j.  Continuity multipliers (Legendre) are costates
+        at the mesh points; the final-condition rows and the initial state carry over."""
+        old = sol.colloc
+        if old.arm is not self.arm or abs(old.T - self.T) > 1e-12 or (old.d, old.scheme) != (self.d, self.scheme):
+            raise ParameterError("multipliers_from needs a solution of the same arm, T, degree and scheme")
+        if sol.lam_g is None or sol.lam_x is None:
+            raise ParameterError("the solution carries no multipliers")
+        nx, nm = self.nx, self.nm
+        _, tz_old = old.times()
+        _, tz = self.times()
+        tm_old, tm = old.times()[0], self.times()[0]
+        mid_old, mid = (np.arange(old.N) + 0.5) * old.h, (np.arange(self.N) + 0.5) * self.h
+        w_old, w_new = np.tile(old._weights(), old.N) * old.h, np.tile(self._weights(), self.N) * self.h
+
+        def at_points(block, t_from, t_to, scale_from, scale_to):
+            # block: rows x len(t_from), as densities (divided by scale_from), interpolated
+            dens = block / scale_from
+            return np.array([np.interp(t_to, t_from, row) for row in dens]) * scale_to
+
+        def split(v, n_mesh):
+            a = v[:n_mesh * nx].reshape(n_mesh, nx).T if n_mesh else np.zeros((nx, 0))
+            b = v[n_mesh * nx:n_mesh * nx + nx * old.N * old.d].reshape(old.N * old.d, nx).T
+            return a, b, v[n_mesh * nx + nx * old.N * old.d:]
+
+        mesh_old, mesh_new = (0, 0) if self.stiffly_accurate else (old.N + 1, self.N + 1)
+        # bound multipliers
+        Xl, Zl, Ul = split(sol.lam_x, mesh_old)
+        Zn = at_points(Zl, tz_old, tz, w_old, w_new)
+        Un = at_points(Ul.reshape(old.N, nm).T, mid_old, mid, old.h, self.h)
+        Xn = at_points(Xl, tm_old, tm, 1.0, 1.0) * (self.h / old.h) if mesh_new else np.zeros((nx, 0))
+        lam_x = np.concatenate([Xn.T.ravel(), Zn.T.ravel(), Un.T.ravel()])
+        # constraint multipliers, group by group (the layout of Collocation._build)
+        groups, k0, parts = dict(), 0, []
+        for (name, _), n in zip(old.groups, old.group_sizes):
+            groups[name] = sol.lam_g[k0:k0 + n]
+            k0 += n
+        for name, n in zip((nm_ for nm_, _ in self.groups), self.group_sizes):
+            v = groups[name]
+            if name == "collocation defects":
+                v = at_points(v.reshape(old.N * old.d, nx).T, tz_old, tz, w_old, w_new).T.ravel()
+            elif name == "continuity":
+                v = at_points(v.reshape(old.N, nx).T, tm_old[1:], tm[1:], 1.0, 1.0).T.ravel()
+            parts.append(v)
+        return lam_x, np.concatenate(parts)
+
     # ------------------------------------------------------------------ solve
-    def solve(self, x0, q_final, qdot_final=None, *, alpha_ref=None, w0=None) -> OCPSolution:
+    def solve(self, x0, q_final, qdot_final=None, *, alpha_ref=None, w0=None, lam0=None) -> OCPSolution:
         """From the collocation state ``x0`` to joint angles ``q_final`` (rad) with speeds
         ``qdot_final`` (rad/s, default at rest) at T.  ``alpha_ref``: the reference pattern
         of the ``"deviation"`` objective.  ``w0``: initial guess (default: x0 and alpha_ref
-        or 0.3 held constant).  Raises SolverError (with ``.result``) unless IPOPT succeeds."""
+        or 0.3 held constant).  ``lam0``: initial multipliers (lam_x, lam_g), used by IPOPT
+        when built with ``warm_start_init_point = "yes"`` (:func:`refine`).  Raises
+        SolverError (with ``.result``) unless IPOPT succeeds."""
         arm = self.arm
         x0 = np.asarray(x0, float).ravel()
         if x0.shape != (self.nx,) or not np.all(np.isfinite(x0)):
@@ -451,7 +538,8 @@ class Collocation:
         if w0 is None:
             w0 = self.guess_constant(x0, aref if alpha_ref is not None else np.full(self.nm, 0.3))
         t0 = time.perf_counter()
-        sol = self.solver(x0=w0, p=p, lbx=self.lbw, ubx=self.ubw, lbg=0.0, ubg=0.0)
+        warm = {} if lam0 is None else {"lam_x0": lam0[0], "lam_g0": lam0[1]}
+        sol = self.solver(x0=w0, p=p, lbx=self.lbw, ubx=self.ubw, lbg=0.0, ubg=0.0, **warm)
         elapsed = time.perf_counter() - t0
         st = self.solver.stats()
         w = np.asarray(sol["x"]).ravel()
@@ -468,35 +556,47 @@ class Collocation:
                           np.asarray(self.hand_fn.map(self.N + 1)(X[:arm.nq])).T, status, success,
                           int(st.get("iter_count", -1)), elapsed, float(sol["f"]), worst[0][0], self.nw,
                           list(self.x_names), w,
-                          {"x0": x0, "q_final": qf, "qdot_final": vf, "alpha_ref": alpha_ref})
+                          {"x0": x0, "q_final": qf, "qdot_final": vf, "alpha_ref": alpha_ref},
+                          np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+        res.stages = [{"N": self.N, "status": status, "iterations": res.iterations, "time_s": elapsed,
+                       "objective": res.objective}]
         if not success:
             v, name = max(worst)
             why = (f"largest violated constraint group: {name} ({v:.3g}) -- the target may not be reachable "
                    f"in T = {self.T:g} s" if v > 1e-6 else
                    f"the constraints hold (largest residual {v:.3g}, {name}) but the point is not optimal")
-            err = SolverError(f"collocation problem not solved: IPOPT status {status!r} after {res.iterations} "
-                              f"iterations ({elapsed:.1f} s); {why}")
+            err = SolverError(f"collocation problem on {self.N} intervals not solved: IPOPT status {status!r} "
+                              f"after {res.iterations} iterations ({elapsed:.1f} s); {why}")
             err.result = res
             raise err
         return res
 
 
-def refine(sol: OCPSolution, N: int, *, ipopt: dict | None = None):
+def refine(sol: OCPSolution, N: int, *, ipopt: dict | None = None, warm: bool = True):
     """Mesh refinement: the problem of ``sol`` again on ``N`` intervals (same arm, duration,
     degree, scheme, objective and parameters), started from ``sol`` interpolated onto the
-    new mesh (:meth:`Collocation.guess_from`).  Higher accuracy at the cost of a larger NLP
-    without a new search from a rough guess: measured, the least-effort reach refined from
-    50 to 100 intervals re-simulates within 0.6 mm in 46 iterations (55 s).  Not robust
-    yet: IPOPT starts without the coarse multipliers, and in one of six measured runs (from
-    a coarse plan with the same objective to 5 digits) it wandered off (272 iterations,
-    defects 23, stopped at 300 s).  ``ipopt``: options for the new solve.  Returns (Collocation,
-    OCPSolution)."""
+    new mesh (:meth:`Collocation.guess_from`) and, with ``warm`` (default), from its
+    multipliers (:meth:`Collocation.multipliers_from`, IPOPT options :data:`WARM_START`).
+    Measured on the least-effort reach (degree 2): 10 -> 50 intervals in 40 iterations with
+    the multipliers, 80 without; 50 -> 100 see ``benchmarks/bench_ocp.py``.  ``ipopt``:
+    options for the new solve (they override WARM_START).  The result's ``stages`` list
+    ``sol``'s stages and then this solve.  Returns (Collocation, OCPSolution); a failed
+    solve raises SolverError with ``.result``."""
     if not isinstance(sol, OCPSolution):
         raise ParameterError(f"refine needs an OCPSolution, got {type(sol).__name__}")
     old = sol.colloc
-    c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective, ipopt=ipopt)
+    opts = dict(WARM_START, **(ipopt or {})) if warm else ipopt
+    c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective, ipopt=opts)
     pr = sol.problem
-    return c, c.solve(pr["x0"], pr["q_final"], pr["qdot_final"], alpha_ref=pr["alpha_ref"], w0=c.guess_from(sol))
+    lam0 = c.multipliers_from(sol) if warm else None
+    try:
+        res = c.solve(pr["x0"], pr["q_final"], pr["qdot_final"], alpha_ref=pr["alpha_ref"], w0=c.guess_from(sol),
+                      lam0=lam0)
+    except SolverError as exc:
+        exc.result.stages = list(sol.stages) + exc.result.stages
+        raise
+    res.stages = list(sol.stages) + res.stages
+    return c, res
 
 
 def _check_static(sol, what):
@@ -536,20 +636,33 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
 
 
 def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, N: int = 50, *,
-                  objective: str = "effort", **kw):
+                  objective: str = "effort", coarse: int | None = 10, **kw):
     """(b) Point-to-point reach from the equilibrium of ``start`` (the arm at rest, muscles
     settled under its pattern) to the posture of ``end``, at rest, in T s; least effort
-    (integral of sum alpha^2) by default.  Initial guess: the arm simulated from the start
-    under the end's static pattern (:meth:`Collocation.guess_simulated`; it heads for the end
-    posture, the dynamics hold exactly, only the final conditions are off).  Measured: from a
-    minimum-jerk joint path with the muscles settled along it, IPOPT did not converge within
-    200 s at 25 or 50 intervals, the defects still far from zero.
-    ``kw``: degree, scheme, ipopt of :class:`Collocation`.  Returns (Collocation, OCPSolution)."""
+    (integral of sum alpha^2) by default.
+
+    Solved first on ``coarse`` intervals (default 10; skipped if ``coarse`` is None or not
+    below N) and then refined to N with the coarse multipliers (:func:`refine`): the search
+    for the burst-coast-brake pattern runs on the small NLP.  Measured at 50 intervals,
+    degree 2: 125 + 40 iterations, 4.5 + 9.9 s, against 201 iterations and 85 s when the 50
+    intervals start from the guess directly (and a lower local optimum, 0.209 vs 0.250 s).
+    Initial guess: the arm simulated from the start under the end's static pattern
+    (:meth:`Collocation.guess_simulated`; it heads for the end posture, the dynamics hold
+    exactly, only the final conditions are off).  From a minimum-jerk joint path with the
+    muscles settled along it, IPOPT did not converge within 200 s at 25 or 50 intervals.
+    ``kw``: degree, scheme, ipopt of :class:`Collocation` (used on both meshes).  Returns
+    (Collocation, OCPSolution); ``solution.stages`` lists both solves."""
     _check_static(start, "start")
     _check_static(end, "end")
     if start.arm is not end.arm:
         raise ParameterError("start and end must be static solutions of the same VirtualArm object")
-    c = Collocation(start.arm, N, T, objective=objective, **kw)
+    if coarse is not None and (isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 2):
+        raise ParameterError(f"coarse = {coarse!r} intervals; expected None or an integer >= 2")
+    two_stage = coarse is not None and coarse < N
+    c = Collocation(start.arm, coarse if two_stage else N, T, objective=objective, **kw)
     ref = np.clip(end.alpha, 0, 1) if objective == "deviation" else None
     x0 = c.reduce(start.state())
-    return c, c.solve(x0, end.q, alpha_ref=ref, w0=c.guess_simulated(x0, end.alpha))
+    sol = c.solve(x0, end.q, alpha_ref=ref, w0=c.guess_simulated(x0, end.alpha))
+    if not two_stage:
+        return c, sol
+    return refine(sol, N, ipopt=kw.get("ipopt"))

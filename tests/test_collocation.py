@@ -101,8 +101,8 @@ def test_hold_from_the_simulated_guess_reaches_the_same_optimum(arm, posture_B, 
 
 
 def test_least_effort_reach_follows_the_dynamics_within_1mm(arm, posture_B):
-    """(b) Reach A -> B in 0.8 s with least effort: solved at 50 intervals from the simulated
-    guess, refined to 100; the plan meets its boundary conditions and bounds, and CVODES,
+    """(b) Reach A -> B in 0.8 s with least effort: solved on 10 intervals from the simulated
+    guess, refined to 50 and then 100; the plan meets its boundary conditions and bounds, and CVODES,
     re-simulating the planned drives, stays within 1 mm of the planned hand path (issue 7).
     Physiology of the plan: the muscles whose torque points along the movement (agonists)
     fire before those that brake it (antagonists), the agonist-antagonist sequence of fast
@@ -112,6 +112,7 @@ def test_least_effort_reach_follows_the_dynamics_within_1mm(arm, posture_B):
     c50, s50 = co.reach_problem(A, posture_B, T=0.8, N=50)
     assert s50.success
     c, s = co.refine(s50, 100)
+    assert [st["N"] for st in s.stages] == [10, 50, 100]
     err = _check_plan(c, s, A.q, posture_B.q)
     assert err.max() < 1e-3, err.max()
     assert s.objective <= s50.objective * 1.05   # the same plan, resolved more finely
@@ -133,6 +134,26 @@ def test_mesh_refinement_guess_keeps_the_coarse_plan(arm, hold25):
     np.testing.assert_allclose(X[:, ::2].T, s.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(U[:, 0::2].T, s.alpha, atol=1e-12)
     np.testing.assert_allclose(U[:, 1::2].T, s.alpha, atol=1e-12)
+
+
+def test_multipliers_carry_over_between_meshes(arm, posture_B, hold25):
+    """multipliers_from (the warm start of refine): on the same mesh it returns the solution's
+    own multipliers; from 25 onto 50 intervals the defect multipliers, rescaled as costates
+    (h * quadrature weight), are within 10 % of those IPOPT finds on the 50-interval mesh
+    itself, and so are the final-condition multipliers."""
+    _, s25 = hold25
+    same = co.Collocation(arm, 25, 0.5, objective="deviation")
+    lam_x, lam_g = same.multipliers_from(s25)
+    np.testing.assert_allclose(lam_x, s25.lam_x, rtol=0, atol=1e-12 * np.abs(s25.lam_x).max())
+    np.testing.assert_allclose(lam_g, s25.lam_g, rtol=0, atol=1e-12 * np.abs(s25.lam_g).max())
+    c50, s50 = co.hold_problem(posture_B, T=0.5, N=50)
+    _, lam_g = c50.multipliers_from(s25)
+    n = c50.group_sizes[0]
+    own = s50.lam_g
+    assert np.linalg.norm(lam_g[:n] - own[:n]) < 0.1 * np.linalg.norm(own[:n])
+    np.testing.assert_allclose(lam_g[n:], own[n:], rtol=0.1)
+    with pytest.raises(ParameterError, match="same arm, T, degree and scheme"):
+        co.Collocation(arm, 25, 0.4, objective="deviation").multipliers_from(s25)
 
 
 def test_infeasible_reach_is_reported(arm, posture_B):
