@@ -8,8 +8,8 @@ accurate and L-stable, which the Virtual Muscle's fascicle-mass mode -- eigenval
 -2.6e5 /s -- needs) or ``"legendre"``.  With Radau the last point of an interval is its end,
 so the mesh states after the first are those points (no continuity constraints) and the
 first is the given initial state itself.  Default degree 2 (third order): re-simulated
-plans follow the integrator to 0.001 mm (hold) and about 1 mm (least-effort reach at 50
-intervals), where degree 1 (implicit Euler, first order) is 0.3 mm off for the hold but
+plans follow the integrator to 0.001 mm (hold) and 1.4 mm (least-effort reach at 50
+intervals; 0.3 mm refined to 100), where degree 1 (implicit Euler, first order) is 0.3 mm off for the hold but
 about 39 mm for the reach at 25 intervals; degree 3 did not converge within 200 s.
 Controls: alpha per interval, piecewise constant in [0, 1] -- the zero-order hold the
 integrator uses, so that a plan can be re-simulated exactly as planned
@@ -33,8 +33,9 @@ IPOPT gets the constraint Jacobian and the Lagrangian Hessian assembled from one
 SX derivatives mapped over the mesh (:meth:`Collocation._derivatives`; equal to CasADi's AD
 of the whole NLP, tested): measured on the reach at 50 intervals, 41 ms per Hessian and 15
 ms per Jacobian, against 158 and 86 ms from AD through the mapped MX graph.  The rest of an
-iteration is MUMPS (about 0.3 s at 50 intervals: about three factorisations, the inertia
-corrections, of a 21 000-row KKT system with 2.5 million entries in its factors).
+iteration is MUMPS (about 0.2 s at 50 intervals: one to four factorisations, the inertia
+corrections, of a 21 000-row KKT system with 2.5 million entries in its factors; the
+orderings AMD, AMF, PORD, METIS, QAMD were within 15 % of each other).
 MUMPS runs with pivot tolerance 1e-2 (IPOPT's default 1e-6 let it misjudge the inertia of
 these KKT systems: 1e7-1e14 Hessian regularisation and stalls at feasible points), and the
 constraint block is always regularised (IPOPT's ``perturb_always_cd``; measured on the hold
@@ -52,7 +53,11 @@ therefore the sharpness the problems here are built and re-simulated with.
 Problems: :func:`hold_problem` (back at a static posture, at rest, T s after a
 perturbation; least extra drive over the static pattern) and :func:`reach_problem`
 (point-to-point, least effort).  Both start from a guess that satisfies the dynamics: the
-arm simulated under a static pattern (:meth:`Collocation.guess_simulated`).  A solve that
+arm simulated under a static pattern (:meth:`Collocation.guess_simulated`).  The reach is
+solved on a coarse mesh first and refined with the coarse multipliers as a warm start
+(:func:`refine`, :meth:`Collocation.multipliers_from`): the slow search -- 125 of the
+iterations, for the burst-coast-brake pattern of the least-effort reach -- runs on 10
+intervals at 36 ms per iteration instead of 50 at 0.25-0.4 s.  A solve that
 does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
 largest violated constraint group; the flagged solution is ``error.result``.  Measured
 iterations and times: ``benchmarks/bench_ocp.py`` and the issue-7 notes.
@@ -604,8 +609,19 @@ def _check_static(sol, what):
         raise ParameterError(f"{what} must be a PostureSolution (armocp.solve_posture), got {type(sol).__name__}")
 
 
+def _staged(arm, N, T, coarse, objective, kw, solve_on):
+    """Solve on ``coarse`` intervals first (if it is below N) and refine to N with the coarse
+    multipliers; ``solve_on(c)`` solves the problem on the Collocation ``c``."""
+    if coarse is not None and (isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 2):
+        raise ParameterError(f"coarse = {coarse!r} intervals; expected None or an integer >= 2")
+    two_stage = coarse is not None and coarse < N
+    c = Collocation(arm, coarse if two_stage else N, T, objective=objective, **kw)
+    sol = solve_on(c)
+    return refine(sol, N, ipopt=kw.get("ipopt")) if two_stage else (c, sol)
+
+
 def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -0.035), *,
-                 objective: str = "deviation", guess: str = "simulated", **kw):
+                 objective: str = "deviation", guess: str = "simulated", coarse: int | None = 10, **kw):
     """(a) Hold the posture of a static solution for T s against an initial perturbation.
 
     The arm starts at rest at q + dq (rad) with every muscle settled there under the static
@@ -617,22 +633,29 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
     the static guess.)  Initial guess from the static solution: ``"simulated"`` (default),
     the arm released from the perturbed state under the static pattern (it settles back,
     the equilibrium being stable), or ``"constant"``, the static state held for all t.
-    Measured at 50 intervals, degree 2: 19 iterations from the simulated guess, 68 (12x
-    the time) from the constant one.
-    ``kw``: degree, scheme, ipopt of :class:`Collocation`.  Returns (Collocation, OCPSolution)."""
+    Measured at 50 intervals, degree 2, solved directly: 19 iterations from the simulated
+    guess, 68 (12x the time) from the constant one.  Solved on ``coarse`` intervals first
+    (default 10; None or not below N: directly) and refined to N with the coarse
+    multipliers (:func:`refine`): 17 + 12 iterations, 2.7 s, instead of 19 and 5.6 s, to the
+    same optimum.  ``kw``: degree, scheme, ipopt of :class:`Collocation` (on every mesh).
+    Returns (Collocation, OCPSolution)."""
     if guess not in ("simulated", "constant"):
         raise ParameterError(f"guess {guess!r}; expected 'simulated' or 'constant'")
     _check_static(sol, "sol")
     arm = sol.arm
-    c = Collocation(arm, N, T, objective=objective, **kw)
     q0 = np.asarray(sol.q, float) + np.asarray(dq, float)
     lo, hi = arm.skeleton.lower, arm.skeleton.upper
     if np.any(q0 < lo) or np.any(q0 > hi):
         raise ParameterError(f"perturbed posture {np.degrees(q0).round(2).tolist()} deg is outside the joint ranges")
     alpha = np.clip(sol.alpha, 0, 1)
-    x0 = c.reduce(arm.steady_state(q0, alpha, sol.gamma, sol.gamma))
-    w0 = c.guess_simulated(x0, alpha) if guess == "simulated" else c.guess_constant(c.reduce(sol.state()), alpha)
-    return c, c.solve(x0, sol.q, alpha_ref=alpha, w0=w0)
+    x_start = arm.steady_state(q0, alpha, sol.gamma, sol.gamma)
+
+    def solve_on(c):
+        x0 = c.reduce(x_start)
+        w0 = c.guess_simulated(x0, alpha) if guess == "simulated" else c.guess_constant(c.reduce(sol.state()), alpha)
+        return c.solve(x0, sol.q, alpha_ref=alpha, w0=w0)
+
+    return _staged(arm, N, T, coarse, objective, kw, solve_on)
 
 
 def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, N: int = 50, *,
@@ -641,28 +664,26 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
     settled under its pattern) to the posture of ``end``, at rest, in T s; least effort
     (integral of sum alpha^2) by default.
 
-    Solved first on ``coarse`` intervals (default 10; skipped if ``coarse`` is None or not
-    below N) and then refined to N with the coarse multipliers (:func:`refine`): the search
-    for the burst-coast-brake pattern runs on the small NLP.  Measured at 50 intervals,
-    degree 2: 125 + 40 iterations, 4.5 + 9.9 s, against 201 iterations and 85 s when the 50
+    Solved first on ``coarse`` intervals (default 10; None or not below N: directly) and
+    then refined to N with the coarse multipliers (:func:`refine`): the search for the
+    burst-coast-brake pattern runs on the small NLP.  Measured at 50 intervals, degree 2:
+    125 + 40 iterations, 4.7 + 10.3 s, against 201 iterations and 85 s when the 50
     intervals start from the guess directly (and a lower local optimum, 0.209 vs 0.250 s).
     Initial guess: the arm simulated from the start under the end's static pattern
     (:meth:`Collocation.guess_simulated`; it heads for the end posture, the dynamics hold
     exactly, only the final conditions are off).  From a minimum-jerk joint path with the
     muscles settled along it, IPOPT did not converge within 200 s at 25 or 50 intervals.
-    ``kw``: degree, scheme, ipopt of :class:`Collocation` (used on both meshes).  Returns
-    (Collocation, OCPSolution); ``solution.stages`` lists both solves."""
+    ``kw``: degree, scheme, ipopt of :class:`Collocation` (on every mesh).  Returns
+    (Collocation, OCPSolution); ``solution.stages`` lists the solves."""
     _check_static(start, "start")
     _check_static(end, "end")
     if start.arm is not end.arm:
         raise ParameterError("start and end must be static solutions of the same VirtualArm object")
-    if coarse is not None and (isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 2):
-        raise ParameterError(f"coarse = {coarse!r} intervals; expected None or an integer >= 2")
-    two_stage = coarse is not None and coarse < N
-    c = Collocation(start.arm, coarse if two_stage else N, T, objective=objective, **kw)
     ref = np.clip(end.alpha, 0, 1) if objective == "deviation" else None
-    x0 = c.reduce(start.state())
-    sol = c.solve(x0, end.q, alpha_ref=ref, w0=c.guess_simulated(x0, end.alpha))
-    if not two_stage:
-        return c, sol
-    return refine(sol, N, ipopt=kw.get("ipopt"))
+    x_start = start.state()
+
+    def solve_on(c):
+        x0 = c.reduce(x_start)
+        return c.solve(x0, end.q, alpha_ref=ref, w0=c.guess_simulated(x0, end.alpha))
+
+    return _staged(start.arm, N, T, coarse, objective, kw, solve_on)

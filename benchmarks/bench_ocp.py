@@ -2,7 +2,7 @@
 
     python benchmarks/bench_ocp.py [--wall-cap SECONDS] [--meshes 25,50,100] [--degrees 1,2]
                                    [--sharpness K] [--reach-objective effort|deviation]
-                                   [--skip-collocation]
+                                   [--coarse 10|none] [--skip-collocation]
 
 - one static posture solve (solve_posture at B, lambda_min floor 3 N m/rad), NLP built
   once (build time reported separately) -- IPOPT time and iterations, median of 5;
@@ -12,6 +12,8 @@
   unless ``--sharpness``): (a) hold B for 0.5 s against a 2 deg perturbation (least extra
   drive, static guess), (b) reach A -> B in 0.8 s (``--reach-objective``, default least
   effort; guess simulated under B's static pattern), at each of ``--meshes`` intervals,
+  each solved on ``--coarse`` intervals first and refined (times and iterations of both
+  stages summed),
   each IPOPT call capped at ``--wall-cap`` s (IPOPT max_wall_time): the status is printed,
   so a cap hit shows as Maximum_WallTime_Exceeded, never as a time.  A solved plan is
   re-simulated with CVODES and the largest distance between planned and simulated hand
@@ -41,6 +43,8 @@ def main():
     ap.add_argument("--refine", default="50:100", help="refine the reach solved at the first mesh to the second")
     ap.add_argument("--sharpness", type=float, default=collocation.SHARPNESS)
     ap.add_argument("--reach-objective", default="effort", choices=("effort", "deviation"))
+    ap.add_argument("--coarse", default="10",
+                    help="intervals of the first solve, refined to N with its multipliers ('none': N directly)")
     ap.add_argument("--skip-collocation", action="store_true")
     args = ap.parse_args()
 
@@ -80,6 +84,7 @@ def main():
     A = ocp.solve_posture(carm, qA, stiffness=4.0)
     B = ocp.solve_posture(carm, qB, stiffness=2.0)
     cap = {"max_wall_time": args.wall_cap}
+    coarse = None if args.coarse == "none" else int(args.coarse)
     solved = {}
     for N in [int(v) for v in args.meshes.split(",")]:
         for name in ("hold", "reach"):
@@ -87,10 +92,10 @@ def main():
                 t = time.perf_counter()
                 try:
                     if name == "hold":
-                        c, s = collocation.hold_problem(B, T=0.5, N=N, degree=d, ipopt=cap)
+                        c, s = collocation.hold_problem(B, T=0.5, N=N, degree=d, ipopt=cap, coarse=coarse)
                     else:
                         c, s = collocation.reach_problem(A, B, T=0.8, N=N, degree=d, ipopt=cap,
-                                                         objective=args.reach_objective)
+                                                         objective=args.reach_objective, coarse=coarse)
                     solved[(name, N, d)] = s
                     extra = (f"objective ({c.objective}) {s.objective:.5g} s; re-simulated hand path within "
                              f"{1000 * s.hand_error().max():.3f} mm of the plan")
@@ -98,20 +103,22 @@ def main():
                     s = exc.result
                     extra = f"max defect {s.max_defect:.2e}"
                 per_it = 1000 * s.time_s / max(s.iterations, 1)
+                stages = " + ".join(f"{st['iterations']} it / {st['time_s']:.1f} s on {st['N']}" for st in s.stages)
                 print(f"collocation {name:5s} N = {N:3d} degree {d} ({s.n_variables} variables): {s.status}, "
-                      f"{s.iterations} iterations, IPOPT {s.time_s:.1f} s ({per_it:.0f} ms/iteration), "
-                      f"total {time.perf_counter() - t:.1f} s; {extra}", flush=True)
-    coarse, fine = (int(v) for v in args.refine.split(":"))
+                      f"IPOPT {s.total_time_s:.1f} s, {s.total_iterations} iterations ({stages}; "
+                      f"{per_it:.0f} ms/iteration on {N}), wall {time.perf_counter() - t:.1f} s with the NLP builds; "
+                      f"{extra}", flush=True)
+    first, fine = (int(v) for v in args.refine.split(":"))
     for (name, N, d), s in solved.items():
-        if name == "reach" and N == coarse:
+        if name == "reach" and N == first:
             try:
                 c, r = collocation.refine(s, fine, ipopt=cap)
                 extra = f"re-simulated hand path within {1000 * r.hand_error().max():.3f} mm of the plan"
             except SolverError as exc:
                 r, extra = exc.result, f"max defect {exc.result.max_defect:.2e}"
-            print(f"collocation reach refined {coarse} -> {fine} intervals, degree {d}: {r.status}, "
-                  f"{r.iterations} iterations, IPOPT {r.time_s:.1f} s; objective {r.objective:.5g} s; {extra}",
-                  flush=True)
+            print(f"collocation reach refined {first} -> {fine} intervals, degree {d}: {r.status}, "
+                  f"{r.iterations} iterations, IPOPT {r.time_s:.1f} s (warm start); objective {r.objective:.5g} s; "
+                  f"{extra}", flush=True)
 
 
 if __name__ == "__main__":

@@ -57,7 +57,7 @@ def test_transcription_agrees_with_the_integrator(arm, posture_B):
 
 @pytest.fixture(scope="module")
 def hold25(posture_B):
-    return co.hold_problem(posture_B, T=0.5, N=25, guess="constant")
+    return co.hold_problem(posture_B, T=0.5, N=25, guess="constant", coarse=None)
 
 
 def _check_plan(c, s, x0_q, q_final):
@@ -91,11 +91,12 @@ def test_hold_converges_from_the_static_guess(arm, posture_B, hold25):
 
 
 def test_hold_from_the_simulated_guess_reaches_the_same_optimum(arm, posture_B, hold25):
-    """The default guess (the arm released under the static pattern) leads to the optimum
-    found from the constant guess: same objective, same drives."""
+    """The defaults -- the guess simulated (the arm released under the static pattern), the
+    problem solved on 10 intervals first and refined to 25 with the coarse multipliers --
+    lead to the optimum found directly from the constant guess: same objective, same drives."""
     _, s0 = hold25
     c, s = co.hold_problem(posture_B, T=0.5, N=25)
-    assert s.success
+    assert s.success and [st["N"] for st in s.stages] == [10, 25]
     assert s.objective == pytest.approx(s0.objective, rel=1e-6)
     np.testing.assert_allclose(s.alpha, s0.alpha, atol=1e-5)
 
