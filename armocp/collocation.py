@@ -53,11 +53,11 @@ therefore the sharpness the problems here are built and re-simulated with.
 Problems: :func:`hold_problem` (back at a static posture, at rest, T s after a
 perturbation; least extra drive over the static pattern) and :func:`reach_problem`
 (point-to-point, least effort).  Both start from a guess that satisfies the dynamics: the
-arm simulated under a static pattern (:meth:`Collocation.guess_simulated`).  The reach is
-solved on a coarse mesh first and refined with the coarse multipliers as a warm start
-(:func:`refine`, :meth:`Collocation.multipliers_from`): the slow search -- 125 of the
-iterations, for the burst-coast-brake pattern of the least-effort reach -- runs on 10
-intervals at 36 ms per iteration instead of 50 at 0.25-0.4 s.  A solve that
+arm simulated under a static pattern (:meth:`Collocation.guess_simulated`).  Both are
+solved on a coarse mesh (10 intervals) first and refined from the coarse plan re-simulated
+on the fine mesh, a warm start (:func:`refine`): the slow search -- about 120 of the
+iterations, for the burst-coast-brake pattern of the least-effort reach -- runs at 40 ms
+per iteration instead of 0.25-0.4 s at 50 intervals.  A solve that
 does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
 largest violated constraint group; the flagged solution is ``error.result``.  Measured
 iterations and times: ``benchmarks/bench_ocp.py`` and the issue-7 notes.
@@ -86,11 +86,18 @@ STATE_BOUNDS = {"fint": (-0.5, 2.5), "feff": (-0.5, 2.5), "Y": (0.0, 1.05), "sag
 IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print_level": 0,
                   "linear_solver": "mumps", "mumps_pivtol": 1e-2, "perturb_always_cd": "yes", "sb": "yes",
                   "mu_strategy": "adaptive"}
-#: IPOPT options of a warm start (:func:`refine`): the given multipliers, a barrier
-#: parameter of 1e-2 (measured on the reach refined from 10 to 50 intervals: 40 iterations
-#: at mu_init 1e-2..1e-1, 51 at 1e-3, 66 at 1e-6; 80 without the multipliers)
-WARM_START = {"warm_start_init_point": "yes", "mu_init": 1e-2, "warm_start_bound_push": 1e-2,
-              "warm_start_mult_bound_push": 1e-2}
+#: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
+#: where it is, bound multipliers pushed to at least the value, a small barrier parameter).
+#: Measured on the least-effort reach refined from 10 to 50 intervals: re-simulated guess
+#: without multipliers 25 iterations at 1e-3 (28 at 1e-2; 38 as a cold start, 57 with the
+#: coarse multipliers); interpolated guess with the coarse multipliers 40 at 1e-2..1e-1,
+#: 51 at 1e-3, 66 at 1e-6, 80 without the multipliers.
+REFINE_IPOPT = {
+    "resimulated": {"warm_start_init_point": "yes", "mu_init": 1e-3, "warm_start_bound_push": 1e-3,
+                    "warm_start_mult_bound_push": 1e-3},
+    "interpolated": {"warm_start_init_point": "yes", "mu_init": 1e-2, "warm_start_bound_push": 1e-2,
+                     "warm_start_mult_bound_push": 1e-2},
+}
 
 
 @dataclass
@@ -405,47 +412,75 @@ class Collocation:
         return self.pack(np.tile(x[:, None], (1, N + 1)), np.tile(x[:, None], (1, N * d)),
                          np.tile(np.asarray(alpha, float)[:, None], (1, N)))
 
-    def guess_simulated(self, x0, alpha) -> np.ndarray:
-        """Initial guess that satisfies the dynamics: the arm's mechanics integrated (CVODES)
-        from the collocation state ``x0`` under the constant pattern ``alpha`` (in [0, 1]),
-        sampled at every mesh and collocation point.  Under a static solution's pattern the
-        arm settles at its posture (the equilibrium is stable), so for a hold this is the
-        passive answer the optimum refines."""
-        x0 = np.asarray(x0, float).ravel()
-        alpha = np.clip(np.asarray(alpha, float).ravel(), 0, 1)
+    def _run(self, x0, pieces):
+        """The arm (:func:`armocp.simulate`, CVODES, rtol 1e-8) from the collocation state
+        ``x0`` under piecewise-constant drives ``pieces`` [(t_start s, alpha)], sampled at every
+        mesh and collocation point: (X, Z).  The spindles are integrated too (the full arm)
+        but do not act on the mechanics."""
+        from .simulate import simulate
+
         tm, tz = self.times()
-        grid = np.unique(np.concatenate([tm[1:], tz]))
-        xs, us = ca.SX.sym("x", self.nx), ca.SX.sym("a", self.nm)
-        F = ca.integrator("guess", "cvodes", {"x": xs, "p": us, "ode": self.f(xs, us)}, 0.0, list(grid),
-                          {"reltol": 1e-8, "abstol": 1e-10, "linear_solver": "csparse", "max_num_steps": 100000})
+        # the drives' switching times are output points, so each switch acts where it should
+        grid = np.unique(np.round(np.concatenate([tm, tz, [t for t, _ in pieces]]), 12))
+        u = [(float(t), self.arm.inputs(np.clip(np.asarray(a, float), 0, 1), 0.3, 0.3)) for t, a in pieces]
         try:
-            xg = np.asarray(F(x0=x0, p=alpha)["xf"])
-        except RuntimeError as exc:
-            raise SolverError(f"the simulated initial guess failed: {str(exc).strip().splitlines()[-1]}") from exc
-        at = lambda t: xg[:, np.searchsorted(grid, t - 1e-12)]  # noqa: E731  (t in grid)
-        X = np.column_stack([x0] + [at(t) for t in tm[1:]])
-        Z = np.column_stack([at(t) for t in tz])
+            sim = simulate(self.arm, self.T, u=u, x0=self.full_state(x0), t_grid=grid, rtol=1e-8, atol=1e-10)
+        except SolverError as exc:
+            raise SolverError(f"the simulated initial guess failed: {exc}") from exc
+        xs = np.asarray(sim.x)[:, self.idx].T
+        at = lambda ts: xs[:, np.searchsorted(grid, np.round(ts, 12))]  # noqa: E731  (ts in grid)
+        return at(tm), at(tz)
+
+    def guess_simulated(self, x0, alpha) -> np.ndarray:
+        """Initial guess that satisfies the dynamics: the arm simulated (CVODES) from the
+        collocation state ``x0`` under the constant pattern ``alpha`` (in [0, 1]), sampled at
+        every mesh and collocation point.  Under a static solution's pattern the arm settles
+        at its posture (the equilibrium is stable), so for a hold this is the passive answer
+        the optimum refines."""
+        alpha = np.clip(np.asarray(alpha, float).ravel(), 0, 1)
+        X, Z = self._run(np.asarray(x0, float).ravel(), [(0.0, alpha)])
         return self.pack(X, Z, np.tile(alpha[:, None], (1, self.N)))
 
-    def guess_from(self, sol: "OCPSolution") -> np.ndarray:
-        """Initial guess from another mesh's solution (mesh refinement): states
-        interpolated linearly in time through its mesh and collocation points, drives
-        sampled from its zero-order hold at each new interval's midpoint."""
-        if sol.colloc.arm is not self.arm or abs(sol.colloc.T - self.T) > 1e-12:
-            raise ParameterError("guess_from needs a solution of the same arm and duration T")
-        old = sol.colloc
-        X, Z, _ = old.unpack(sol.w, sol.x[0])
-        tm, tz = old.times()
-        order = np.argsort(np.concatenate([tm, tz]), kind="stable")
-        ts = np.concatenate([tm, tz])[order]
-        xs = np.concatenate([X, Z], axis=1)[:, order]
-        ts, keep = np.unique(ts, return_index=True)
-        xs = xs[:, keep]
-        tm_new, tz_new = self.times()
-        interp = lambda t: np.array([np.interp(t, ts, row) for row in xs])  # noqa: E731
+    def guess_resimulated(self, sol: "OCPSolution") -> np.ndarray:
+        """Initial guess from another mesh's plan (mesh refinement): its drives re-simulated
+        from its initial state (CVODES) and sampled on this mesh, each new interval's drive
+        the plan's at the interval's midpoint.  Satisfies the dynamics; only the final
+        conditions are off, by the plan's own discretisation error."""
+        old = self._check_same(sol)
+        X, Z = self._run(sol.x[0], list(zip(sol.t[:-1], sol.alpha)))
         mid = (np.arange(self.N) + 0.5) * self.h
         k = np.minimum((mid / old.h).astype(int), old.N - 1)   # the old interval holding each midpoint
-        return self.pack(interp(tm_new), interp(tz_new), sol.alpha[k].T)
+        return self.pack(X, Z, sol.alpha[k].T)
+
+    def _check_same(self, sol):
+        if not isinstance(sol, OCPSolution) or sol.colloc.arm is not self.arm or abs(sol.colloc.T - self.T) > 1e-12:
+            raise ParameterError("a guess from another mesh needs a solution of the same arm and duration T")
+        return sol.colloc
+
+    def guess_from(self, sol: "OCPSolution") -> np.ndarray:
+        """Initial guess from another mesh's solution (mesh refinement): states from its
+        collocation polynomials (each interval's polynomial through its start and its
+        collocation points, evaluated at the new times), drives sampled from its
+        zero-order hold at each new interval's midpoint."""
+        old = self._check_same(sol)
+        X, Z, _ = old.unpack(sol.w, sol.x[0])
+        tau, n = old.tau, old.d + 1
+
+        def poly(t):
+            # the old interval holding t and its Lagrange basis at the local time
+            k = np.minimum((t / old.h).astype(int), old.N - 1)
+            r = t / old.h - k
+            out = np.zeros((old.nx, t.size))
+            for j in range(n):
+                lj = np.prod([(r - tau[m]) / (tau[j] - tau[m]) for m in range(n) if m != j], axis=0)
+                pts = X[:, k] if j == 0 else Z[:, k * old.d + j - 1]
+                out += pts * lj
+            return out
+
+        tm_new, tz_new = self.times()
+        mid = (np.arange(self.N) + 0.5) * self.h
+        k = np.minimum((mid / old.h).astype(int), old.N - 1)   # the old interval holding each midpoint
+        return self.pack(poly(tm_new), poly(tz_new), sol.alpha[k].T)
 
     def _weights(self):
         # quadrature weights of the collocation points on [0, 1] (integrals of their
@@ -577,26 +612,36 @@ class Collocation:
         return res
 
 
-def refine(sol: OCPSolution, N: int, *, ipopt: dict | None = None, warm: bool = True):
+def refine(sol: OCPSolution, N: int, *, guess: str = "resimulated", ipopt: dict | None = None):
     """Mesh refinement: the problem of ``sol`` again on ``N`` intervals (same arm, duration,
-    degree, scheme, objective and parameters), started from ``sol`` interpolated onto the
-    new mesh (:meth:`Collocation.guess_from`) and, with ``warm`` (default), from its
-    multipliers (:meth:`Collocation.multipliers_from`, IPOPT options :data:`WARM_START`).
-    Measured on the least-effort reach (degree 2): 10 -> 50 intervals in 40 iterations with
-    the multipliers, 80 without; 50 -> 100 see ``benchmarks/bench_ocp.py``.  ``ipopt``:
-    options for the new solve (they override WARM_START).  The result's ``stages`` list
-    ``sol``'s stages and then this solve.  Returns (Collocation, OCPSolution); a failed
-    solve raises SolverError with ``.result``."""
+    degree, scheme, objective and parameters), warm-started (IPOPT options
+    :data:`REFINE_IPOPT`) from ``sol``:
+
+    - ``"resimulated"`` (default): ``sol``'s drives re-simulated on the new mesh
+      (:meth:`Collocation.guess_resimulated`) -- the dynamics hold, the final conditions are
+      off by ``sol``'s discretisation error; the multipliers start from zero;
+    - ``"interpolated"``: ``sol``'s collocation polynomials (:meth:`Collocation.guess_from`)
+      with its multipliers rescaled to the new mesh (:meth:`Collocation.multipliers_from`).
+
+    Measured on the least-effort reach (degree 2), 10 -> 50 intervals: 25 iterations (6 s)
+    re-simulated, 40 (10 s) interpolated; 50 -> 100: see ``benchmarks/bench_ocp.py``.
+    ``ipopt``: options for the new solve (they override REFINE_IPOPT).  The result's
+    ``stages`` list ``sol``'s stages and then this solve.  Returns (Collocation,
+    OCPSolution); a failed solve raises SolverError with ``.result``."""
     if not isinstance(sol, OCPSolution):
         raise ParameterError(f"refine needs an OCPSolution, got {type(sol).__name__}")
+    if guess not in REFINE_IPOPT:
+        raise ParameterError(f"guess {guess!r}; expected one of {sorted(REFINE_IPOPT)}")
     old = sol.colloc
-    opts = dict(WARM_START, **(ipopt or {})) if warm else ipopt
-    c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective, ipopt=opts)
+    c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective,
+                    ipopt=dict(REFINE_IPOPT[guess], **(ipopt or {})))
     pr = sol.problem
-    lam0 = c.multipliers_from(sol) if warm else None
+    if guess == "resimulated":
+        w0, lam0 = c.guess_resimulated(sol), None
+    else:
+        w0, lam0 = c.guess_from(sol), c.multipliers_from(sol)
     try:
-        res = c.solve(pr["x0"], pr["q_final"], pr["qdot_final"], alpha_ref=pr["alpha_ref"], w0=c.guess_from(sol),
-                      lam0=lam0)
+        res = c.solve(pr["x0"], pr["q_final"], pr["qdot_final"], alpha_ref=pr["alpha_ref"], w0=w0, lam0=lam0)
     except SolverError as exc:
         exc.result.stages = list(sol.stages) + exc.result.stages
         raise
@@ -635,9 +680,8 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
     the equilibrium being stable), or ``"constant"``, the static state held for all t.
     Measured at 50 intervals, degree 2, solved directly: 19 iterations from the simulated
     guess, 68 (12x the time) from the constant one.  Solved on ``coarse`` intervals first
-    (default 10; None or not below N: directly) and refined to N with the coarse
-    multipliers (:func:`refine`): 17 + 12 iterations, 2.7 s, instead of 19 and 5.6 s, to the
-    same optimum.  ``kw``: degree, scheme, ipopt of :class:`Collocation` (on every mesh).
+    (default 10; None or not below N: directly) and refined to N (:func:`refine`): 17 + 13
+    iterations, 3.2 s, instead of 19 and 5.6 s, to the same optimum.  ``kw``: degree, scheme, ipopt of :class:`Collocation` (on every mesh).
     Returns (Collocation, OCPSolution)."""
     if guess not in ("simulated", "constant"):
         raise ParameterError(f"guess {guess!r}; expected 'simulated' or 'constant'")
@@ -665,10 +709,12 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
     (integral of sum alpha^2) by default.
 
     Solved first on ``coarse`` intervals (default 10; None or not below N: directly) and
-    then refined to N with the coarse multipliers (:func:`refine`): the search for the
-    burst-coast-brake pattern runs on the small NLP.  Measured at 50 intervals, degree 2:
-    125 + 40 iterations, 4.7 + 10.3 s, against 201 iterations and 85 s when the 50
-    intervals start from the guess directly (and a lower local optimum, 0.209 vs 0.250 s).
+    then refined to N (:func:`refine`): the search for the burst-coast-brake pattern runs on
+    the small NLP.  Measured at 50 intervals, degree 2: 122 + 38 iterations, 4.9 + 10.3 s,
+    against 201 iterations and 85 s when the 50 intervals start from the guess directly
+    (and a lower local optimum, 0.222 vs 0.250 s).  The least-effort reach has many local
+    optima within a few per cent; which one the coarse solve finds changes with details
+    as small as the guess's integration error (0.244 or 0.225 s on 10 intervals).
     Initial guess: the arm simulated from the start under the end's static pattern
     (:meth:`Collocation.guess_simulated`; it heads for the end posture, the dynamics hold
     exactly, only the final conditions are off).  From a minimum-jerk joint path with the

@@ -92,13 +92,17 @@ def test_hold_converges_from_the_static_guess(arm, posture_B, hold25):
 
 def test_hold_from_the_simulated_guess_reaches_the_same_optimum(arm, posture_B, hold25):
     """The defaults -- the guess simulated (the arm released under the static pattern), the
-    problem solved on 10 intervals first and refined to 25 with the coarse multipliers --
-    lead to the optimum found directly from the constant guess: same objective, same drives."""
+    problem solved on 10 intervals first and refined to 25 from the coarse plan re-simulated
+    -- lead to the optimum found directly from the constant guess: same objective, same
+    drives; so does the refinement from the interpolated coarse plan and its multipliers."""
     _, s0 = hold25
     c, s = co.hold_problem(posture_B, T=0.5, N=25)
     assert s.success and [st["N"] for st in s.stages] == [10, 25]
-    assert s.objective == pytest.approx(s0.objective, rel=1e-6)
-    np.testing.assert_allclose(s.alpha, s0.alpha, atol=1e-5)
+    _, coarse = co.hold_problem(posture_B, T=0.5, N=10)
+    _, s2 = co.refine(coarse, 25, guess="interpolated")
+    for sol in (s, s2):
+        assert sol.objective == pytest.approx(s0.objective, rel=1e-6)
+        np.testing.assert_allclose(sol.alpha, s0.alpha, atol=1e-5)
 
 
 def test_least_effort_reach_follows_the_dynamics_within_1mm(arm, posture_B):
@@ -137,8 +141,29 @@ def test_mesh_refinement_guess_keeps_the_coarse_plan(arm, hold25):
     np.testing.assert_allclose(U[:, 1::2].T, s.alpha, atol=1e-12)
 
 
+def test_resimulated_guess_samples_the_plan_on_the_new_mesh(arm, hold25):
+    """guess_resimulated onto a mesh of 40 intervals (whose points are not the 25-interval
+    mesh's): each new interval holds the drive of the old interval around its midpoint, and
+    at the old mesh times the sampled states are those of the plan re-simulated on its own
+    mesh (the same drives, switched at the same times)."""
+    _, s = hold25
+    fine = co.Collocation(arm, 40, 0.5, objective="deviation")
+    X, Z, U = fine.unpack(fine.guess_resimulated(s), s.x[0])
+    mid = (np.arange(40) + 0.5) * fine.h
+    np.testing.assert_allclose(U.T, s.alpha[(mid // s.colloc.h).astype(int)], atol=1e-12)
+    sim = s.resimulate()
+    tm, tz = fine.times()
+    t_all = np.concatenate([tm, tz])
+    x_all = np.concatenate([X, Z], axis=1)
+    for t_old, x_old in zip(s.t, sim.x):
+        k = np.flatnonzero(np.abs(t_all - t_old) < 1e-12)
+        if k.size:            # 0.1, 0.2, ... s are on both meshes
+            np.testing.assert_allclose(x_all[:, k[0]], x_old[fine.idx], rtol=1e-5, atol=1e-7)
+    assert sum(np.any(np.abs(t_all - t) < 1e-12) for t in s.t) >= 6
+
+
 def test_multipliers_carry_over_between_meshes(arm, posture_B, hold25):
-    """multipliers_from (the warm start of refine): on the same mesh it returns the solution's
+    """multipliers_from (refine's "interpolated" warm start): on the same mesh it returns the solution's
     own multipliers; from 25 onto 50 intervals the defect multipliers, rescaled as costates
     (h * quadrature weight), are within 10 % of those IPOPT finds on the 50-interval mesh
     itself, and so are the final-condition multipliers."""
