@@ -8,9 +8,10 @@ accurate and L-stable, which the Virtual Muscle's fascicle-mass mode -- eigenval
 -2.6e5 /s -- needs) or ``"legendre"``.  With Radau the last point of an interval is its end,
 so the mesh states after the first are those points (no continuity constraints) and the
 first is the given initial state itself.  Default degree 2 (third order): re-simulated
-plans follow the integrator to 0.001 mm (hold) and 1.4 mm (least-effort reach at 50
-intervals; 0.3 mm refined to 100), where degree 1 (implicit Euler, first order) is 0.3 mm off for the hold but
-about 39 mm for the reach at 25 intervals; degree 3 did not converge within 200 s.
+plans follow the integrator to 0.001 mm (hold) and 0.9-1.4 mm (least-effort reach at 50
+intervals; 0.3 mm refined to 100), where degree 1 (implicit Euler, first order) is 0.3 mm
+off for the hold but about 39 mm for the reach at 25 intervals; degree 3 did not converge
+within 200 s.
 Controls: alpha per interval, piecewise constant in [0, 1] -- the zero-order hold the
 integrator uses, so that a plan can be re-simulated exactly as planned
 (:meth:`OCPSolution.resimulate`).
@@ -75,7 +76,7 @@ import numpy as np
 from .errors import ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
 
-__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "SHARPNESS"]
+__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "stage_meshes", "SHARPNESS"]
 
 #: sharpness of the smoothed switches the collocation problems are posed with (see above)
 SHARPNESS = 20.0
@@ -88,7 +89,7 @@ IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print
                   "mu_strategy": "adaptive"}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter).
-#: Measured on the least-effort reach refined from 10 to 50 intervals: re-simulated guess
+#: Measured on the least-effort reach refined from one 10-interval plan to 50: re-simulated guess
 #: without multipliers 25 iterations at 1e-3 (28 at 1e-2; 38 as a cold start, 57 with the
 #: coarse multipliers); interpolated guess with the coarse multipliers 40 at 1e-2..1e-1,
 #: 51 at 1e-3, 66 at 1e-6, 80 without the multipliers.
@@ -530,7 +531,7 @@ class Collocation:
         Xl, Zl, Ul = split(sol.lam_x, mesh_old)
         Zn = at_points(Zl, tz_old, tz, w_old, w_new)
         Un = at_points(Ul.reshape(old.N, nm).T, mid_old, mid, old.h, self.h)
-        Xn = at_points(Xl, tm_old, tm, 1.0, 1.0) * (self.h / old.h) if mesh_new else np.zeros((nx, 0))
+        Xn = at_points(Xl, tm_old, tm, 1.0, 1.0) if mesh_new else np.zeros((nx, 0))   # point values
         lam_x = np.concatenate([Xn.T.ravel(), Zn.T.ravel(), Un.T.ravel()])
         # constraint multipliers, group by group (the layout of Collocation._build)
         groups, k0, parts = dict(), 0, []
@@ -654,15 +655,32 @@ def _check_static(sol, what):
         raise ParameterError(f"{what} must be a PostureSolution (armocp.solve_posture), got {type(sol).__name__}")
 
 
-def _staged(arm, N, T, coarse, objective, kw, solve_on):
-    """Solve on ``coarse`` intervals first (if it is below N) and refine to N with the coarse
-    multipliers; ``solve_on(c)`` solves the problem on the Collocation ``c``."""
+#: largest ratio of intervals between a mesh and the next finer one in the staged solves
+#: (measured on the reach: 10 -> 100 directly took 107 iterations, 60 s, on 100 intervals;
+#: 10 -> 50 -> 100 took 38 + 35 iterations, 9 + 17 s)
+REFINE_RATIO = 5
+
+
+def stage_meshes(coarse, N) -> list:
+    """The meshes (intervals) of a staged solve: ``coarse`` first if it is below N, then at
+    most :data:`REFINE_RATIO` times finer per stage up to N; e.g. (10, 100) -> [10, 50, 100]."""
     if coarse is not None and (isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 2):
         raise ParameterError(f"coarse = {coarse!r} intervals; expected None or an integer >= 2")
-    two_stage = coarse is not None and coarse < N
-    c = Collocation(arm, coarse if two_stage else N, T, objective=objective, **kw)
+    meshes = [coarse if coarse is not None and coarse < N else N]
+    while meshes[-1] < N:
+        meshes.append(min(N, REFINE_RATIO * meshes[-1]))
+    return meshes
+
+
+def _staged(arm, N, T, coarse, objective, kw, solve_on):
+    """Solve on the first of :func:`stage_meshes` and refine through the others;
+    ``solve_on(c)`` solves the problem on the Collocation ``c``."""
+    first, *finer = stage_meshes(coarse, N)
+    c = Collocation(arm, first, T, objective=objective, **kw)
     sol = solve_on(c)
-    return refine(sol, N, ipopt=kw.get("ipopt")) if two_stage else (c, sol)
+    for n in finer:
+        c, sol = refine(sol, n, ipopt=kw.get("ipopt"))
+    return c, sol
 
 
 def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -0.035), *,
@@ -680,7 +698,8 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
     the equilibrium being stable), or ``"constant"``, the static state held for all t.
     Measured at 50 intervals, degree 2, solved directly: 19 iterations from the simulated
     guess, 68 (12x the time) from the constant one.  Solved on ``coarse`` intervals first
-    (default 10; None or not below N: directly) and refined to N (:func:`refine`): 17 + 13
+    (default 10; None or not below N: directly) and refined to N (:func:`refine`, at most
+    :data:`REFINE_RATIO` times finer per stage): 17 + 13
     iterations, 3.2 s, instead of 19 and 5.6 s, to the same optimum.  ``kw``: degree, scheme, ipopt of :class:`Collocation` (on every mesh).
     Returns (Collocation, OCPSolution)."""
     if guess not in ("simulated", "constant"):
@@ -709,7 +728,8 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
     (integral of sum alpha^2) by default.
 
     Solved first on ``coarse`` intervals (default 10; None or not below N: directly) and
-    then refined to N (:func:`refine`): the search for the burst-coast-brake pattern runs on
+    then refined to N (:func:`refine`, at most :data:`REFINE_RATIO` times finer per stage,
+    e.g. 10 -> 50 -> 100): the search for the burst-coast-brake pattern runs on
     the small NLP.  Measured at 50 intervals, degree 2: 122 + 38 iterations, 4.9 + 10.3 s,
     against 201 iterations and 85 s when the 50 intervals start from the guess directly
     (and a lower local optimum, 0.222 vs 0.250 s).  The least-effort reach has many local

@@ -106,7 +106,8 @@ def main():
                 stages = " + ".join(f"{st['iterations']} it / {st['time_s']:.1f} s on {st['N']}" for st in s.stages)
                 print(f"collocation {name:5s} N = {N:3d} degree {d} ({s.n_variables} variables): {s.status}, "
                       f"IPOPT {s.total_time_s:.1f} s, {s.total_iterations} iterations ({stages}; "
-                      f"{per_it:.0f} ms/iteration on {N}), wall {time.perf_counter() - t:.1f} s with the NLP builds; "
+                      f"{per_it:.0f} ms/iteration on {N}), wall {time.perf_counter() - t:.1f} s "
+                      f"(NLP builds, guesses and the re-simulation included); "
                       f"{extra}", flush=True)
     first, fine = (int(v) for v in args.refine.split(":"))
     for (name, N, d), s in solved.items():

@@ -162,6 +162,16 @@ def test_resimulated_guess_samples_the_plan_on_the_new_mesh(arm, hold25):
     assert sum(np.any(np.abs(t_all - t) < 1e-12) for t in s.t) >= 6
 
 
+def test_stage_meshes():
+    """The staged solves' meshes: the coarse mesh, then at most 5x finer per stage."""
+    assert co.stage_meshes(10, 50) == [10, 50]
+    assert co.stage_meshes(10, 100) == [10, 50, 100]
+    assert co.stage_meshes(10, 25) == [10, 25]
+    assert co.stage_meshes(10, 10) == [10] and co.stage_meshes(30, 25) == [25] and co.stage_meshes(None, 40) == [40]
+    with pytest.raises(ParameterError, match="coarse = 1 intervals"):
+        co.stage_meshes(1, 50)
+
+
 def test_multipliers_carry_over_between_meshes(arm, posture_B, hold25):
     """multipliers_from (refine's "interpolated" warm start): on the same mesh it returns the solution's
     own multipliers; from 25 onto 50 intervals the defect multipliers, rescaled as costates
