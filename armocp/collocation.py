@@ -108,8 +108,10 @@ class OCPSolution:
     ``t`` mesh times (s, N+1), ``x`` the states at the mesh points (N+1 x n, names
     ``x_names``), ``alpha`` the piecewise-constant drives (N x n_muscles, held on
     [t_k, t_k+1)), ``hand`` (N+1 x 2: hand (x, z) in m), ``status`` (IPOPT's), ``success``,
-    ``iterations``, ``time_s`` (IPOPT wall time incl. function evaluations), ``objective``
-    (s), ``max_defect`` (largest scaled collocation residual), ``n_variables``."""
+    ``iterations``, ``time_s`` (IPOPT wall time incl. function evaluations) of this mesh's
+    solve, ``objective`` (s), ``max_defect`` (largest scaled collocation residual),
+    ``n_variables``; ``stages``, ``total_time_s``, ``total_iterations`` for every solve that
+    led to the plan (coarse meshes first)."""
 
     colloc: object = field(repr=False)
     t: np.ndarray
