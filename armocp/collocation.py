@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -75,6 +76,9 @@ import numpy as np
 
 from .errors import ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
+
+#: per-interval derivative Functions by arm and degree (Collocation._interval_functions)
+_INTERVAL_FUNCTIONS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 __all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "stage_meshes", "SHARPNESS"]
 
@@ -310,34 +314,27 @@ class Collocation:
         CasADi's own AD of the mapped MX graph gives the same matrices (tested) at 4-6x
         the cost per call (measured at 50 intervals: Hessian 158 vs 41 ms, Jacobian 86 vs
         15 ms); the interval's derivatives in SX are plain sparse expression graphs, built
-        once (about 2 s).  The mapped outputs are the blocks side
-        by side, whose nonzeros are in the order of the block-diagonal matrix: a sparsity
-        cast places them."""
+        once per arm and degree (:meth:`_interval_functions`).  The mapped outputs are the
+        blocks side by side, whose nonzeros are in the order of the block-diagonal matrix: a
+        sparsity cast places them."""
         N, d, nx, nm = self.N, self.d, self.nx, self.nm
-        zk, uk, lk = ca.SX.sym("z", nx * d), ca.SX.sym("a", nm), ca.SX.sym("lam", nx * d)
-        inv_s = ca.DM(1.0 / self._row_scale())
-        Fk = ca.vertcat(*[-self.f(zk[j * nx:(j + 1) * nx], uk) * inv_s for j in range(d)])
-        v = ca.vertcat(zk, uk)
-        Hk = ca.hessian(ca.dot(lk, Fk), v)[0]
         nz = nx * d
-        blocks = {"Jz": ca.jacobian(Fk, zk), "Ja": ca.jacobian(Fk, uk),
-                  "Hzz": ca.triu(Hk[:nz, :nz]), "Hza": Hk[:nz, nz:], "Haa": ca.triu(Hk[nz:, nz:])}
+        jac_fn, hess_fn = self._interval_functions()
         nX, nZ, nU = n_mesh * nx, N * nz, N * nm     # layout of w: [mesh points (Legendre); Z; U]
         Zw, Uw = ca.reshape(w[nX:nX + nZ], nz, N), ca.reshape(w[nX + nZ:], nm, N)
         ng = g.numel()
         lam_g, lam_f = ca.MX.sym("lam_g", ng), ca.MX.sym("lam_f")
         Lw = ca.reshape(lam_g[:nZ], nz, N)        # the defects come first, point-major like Z
 
-        def mapped(name, args, outs):
-            # one SX function per interval mapped over the mesh; each output cast onto the
+        def mapped(fn, args):
+            # the interval function mapped over the mesh; each output cast onto the
             # block-diagonal pattern of its N blocks
-            fn = ca.Function(name, [zk, uk, lk][:len(args)], [blocks[n] for n in outs], {"cse": True})
             res = fn.map(N, "serial")(*args)
             res = res if isinstance(res, (list, tuple)) else [res]
-            return [ca.sparsity_cast(r, ca.diagcat(*[blocks[n].sparsity()] * N)) for r, n in zip(res, outs)]
+            return [ca.sparsity_cast(r, ca.diagcat(*[fn.sparsity_out(i)] * N)) for i, r in enumerate(res)]
 
-        Jz, Ja = mapped("interval_jacobian", [Zw, Uw], ["Jz", "Ja"])
-        Hzz, Hza, Haa = mapped("interval_hessian", [Zw, Uw, Lw], ["Hzz", "Hza", "Haa"])
+        Jz, Ja = mapped(jac_fn, [Zw, Uw])
+        Hzz, Hza, Haa = mapped(hess_fn, [Zw, Uw, Lw])
         jac = ca.vertcat(ca.horzcat(ca.MX(nZ, nX), Jz, Ja), ca.MX(ng - nZ, nX + nZ + nU)) + K
         w0, p0 = np.zeros(w.numel()), np.zeros(P.numel())
         Hobj = ca.sparsify(ca.Function("hobj", [w, P], [ca.triu(ca.hessian(J, w)[0])])(w0, p0))
@@ -348,6 +345,25 @@ class Collocation:
         hess_lag = ca.Function("nlp_hess_l", [w, P, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
                                ["hess_gamma_x_x"])
         return jac_g, hess_lag
+
+    def _interval_functions(self):
+        """One interval's dynamics derivatives as SX Functions, (z, alpha) -> (Jz, Ja) and
+        (z, alpha, lam) -> (triu Hzz, Hza, triu Haa), with z = [Z_k] (nx*d) and -F/s the
+        nonlinear part of the defects.  They depend on the arm and the degree only, and take
+        ~2 s to build: cached per arm and degree."""
+        cache = _INTERVAL_FUNCTIONS.setdefault(self.arm, {})
+        nx, nm, d = self.nx, self.nm, self.d
+        if d not in cache:
+            zk, uk, lk = ca.SX.sym("z", nx * d), ca.SX.sym("a", nm), ca.SX.sym("lam", nx * d)
+            inv_s = ca.DM(1.0 / self._row_scale())
+            Fk = ca.vertcat(*[-self.f(zk[j * nx:(j + 1) * nx], uk) * inv_s for j in range(d)])
+            Hk = ca.hessian(ca.dot(lk, Fk), ca.vertcat(zk, uk))[0]
+            nz = nx * d
+            cache[d] = (ca.Function("interval_jacobian", [zk, uk], [ca.jacobian(Fk, zk), ca.jacobian(Fk, uk)],
+                                    {"cse": True}),
+                        ca.Function("interval_hessian", [zk, uk, lk],
+                                    [ca.triu(Hk[:nz, :nz]), Hk[:nz, nz:], ca.triu(Hk[nz:, nz:])], {"cse": True}))
+        return cache[d]
 
     def _row_scale(self):
         # divide each fascicle-speed defect by F0/(m_eff L0) (L0/s^2 per F0): the stiff
