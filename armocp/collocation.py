@@ -77,6 +77,18 @@ import numpy as np
 from .errors import ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
 
+def _lagrange(nodes) -> list:
+    """The Lagrange basis polynomials (numpy.poly1d) of ``nodes`` on [0, 1]."""
+    basis = []
+    for r, tr in enumerate(nodes):
+        p = np.poly1d([1.0])
+        for s, ts in enumerate(nodes):
+            if s != r:
+                p *= np.poly1d([1.0, -ts]) / (tr - ts)
+        basis.append(p)
+    return basis
+
+
 #: per-interval derivative Functions by arm and degree (Collocation._interval_functions)
 _INTERVAL_FUNCTIONS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
@@ -159,14 +171,7 @@ class OCPSolution:
         """Forward-simulate the whole arm (spindles and GTOs included) with CVODES from the
         problem's initial state under the planned piecewise-constant drives, sampled on the
         mesh; returns the :class:`~armocp.simulate.SimResult`."""
-        from .simulate import simulate
-
-        c = self.colloc
-        arm = c.arm
-        # simulate's own piecewise-constant input form: (start time, drive) per interval
-        u = [(float(t), arm.inputs(np.clip(a, 0, 1), gamma, gamma)) for t, a in zip(self.t[:-1], self.alpha)]
-        return simulate(arm, float(self.t[-1]), u=u, x0=c.full_state(self.x[0], gamma), t_grid=self.t,
-                        rtol=rtol, atol=atol)
+        return self.colloc.simulate_drives(self.x[0], list(zip(self.t[:-1], self.alpha)), self.t, gamma, rtol, atol)
 
     def hand_error(self, sim=None) -> np.ndarray:
         """Distance (m) between the planned hand path and a re-simulation's, per mesh point."""
@@ -221,18 +226,11 @@ class Collocation:
     # ------------------------------------------------------------------ NLP
     def _basis(self):
         tau = [0.0] + list(ca.collocation_points(self.d, self.scheme))
-        n = self.d + 1
-        C = np.zeros((n, n))   # C[r, j]: derivative of Lagrange basis r at point j (per unit tau)
-        D = np.zeros(n)        # value of basis r at tau = 1 (end of interval)
-        for r in range(n):
-            p = np.poly1d([1.0])
-            for s in range(n):
-                if s != r:
-                    p *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
-            D[r] = p(1.0)
-            dp = np.polyder(p)
-            for j in range(n):
-                C[r, j] = dp(tau[j])
+        basis = _lagrange(tau)
+        # C[r, j]: derivative of Lagrange basis r at point j (per unit tau); D[r]: its value
+        # at tau = 1 (end of interval)
+        C = np.array([[np.polyder(p)(t) for t in tau] for p in basis])
+        D = np.array([p(1.0) for p in basis])
         return np.array(tau), C, D
 
     def _build(self, ipopt):
@@ -431,19 +429,24 @@ class Collocation:
         return self.pack(np.tile(x[:, None], (1, N + 1)), np.tile(x[:, None], (1, N * d)),
                          np.tile(np.asarray(alpha, float)[:, None], (1, N)))
 
-    def _run(self, x0, pieces):
-        """The arm (:func:`armocp.simulate`, CVODES, rtol 1e-8) from the collocation state
-        ``x0`` under piecewise-constant drives ``pieces`` [(t_start s, alpha)], sampled at every
-        mesh and collocation point: (X, Z).  The spindles are integrated too (the full arm)
-        but do not act on the mechanics."""
+    def simulate_drives(self, x0, pieces, t_grid, gamma: float = 0.3, rtol: float = 1e-8, atol: float = 1e-10):
+        """The whole arm (:func:`armocp.simulate`, CVODES; spindles and GTOs included, at
+        gamma_stat = gamma_dyn = ``gamma``) from the collocation state ``x0`` under the
+        piecewise-constant drives ``pieces`` [(t_start s, alpha)], sampled at ``t_grid`` (s,
+        from 0, containing the switching times); returns the SimResult."""
         from .simulate import simulate
 
+        u = [(float(t), self.arm.inputs(np.clip(np.asarray(a, float), 0, 1), gamma, gamma)) for t, a in pieces]
+        return simulate(self.arm, float(t_grid[-1]), u=u, x0=self.full_state(x0, gamma), t_grid=t_grid,
+                        rtol=rtol, atol=atol)
+
+    def _run(self, x0, pieces):
+        """:meth:`simulate_drives` sampled at every mesh and collocation point: (X, Z)."""
         tm, tz = self.times()
         # the drives' switching times are output points, so each switch acts where it should
         grid = np.unique(np.round(np.concatenate([tm, tz, [t for t, _ in pieces]]), 12))
-        u = [(float(t), self.arm.inputs(np.clip(np.asarray(a, float), 0, 1), 0.3, 0.3)) for t, a in pieces]
         try:
-            sim = simulate(self.arm, self.T, u=u, x0=self.full_state(x0), t_grid=grid, rtol=1e-8, atol=1e-10)
+            sim = self.simulate_drives(x0, pieces, grid)
         except SolverError as exc:
             raise SolverError(f"the simulated initial guess failed: {exc}") from exc
         xs = np.asarray(sim.x)[:, self.idx].T
@@ -483,17 +486,15 @@ class Collocation:
         zero-order hold at each new interval's midpoint."""
         old = self._check_same(sol)
         X, Z, _ = old.unpack(sol.w, sol.x[0])
-        tau, n = old.tau, old.d + 1
+        basis = _lagrange(old.tau)
 
         def poly(t):
             # the old interval holding t and its Lagrange basis at the local time
             k = np.minimum((t / old.h).astype(int), old.N - 1)
             r = t / old.h - k
-            out = np.zeros((old.nx, t.size))
-            for j in range(n):
-                lj = np.prod([(r - tau[m]) / (tau[j] - tau[m]) for m in range(n) if m != j], axis=0)
-                pts = X[:, k] if j == 0 else Z[:, k * old.d + j - 1]
-                out += pts * lj
+            out = X[:, k] * basis[0](r)
+            for j in range(1, old.d + 1):
+                out += Z[:, k * old.d + j - 1] * basis[j](r)
             return out
 
         tm_new, tz_new = self.times()
@@ -504,20 +505,13 @@ class Collocation:
     def _weights(self):
         # quadrature weights of the collocation points on [0, 1] (integrals of their
         # Lagrange polynomials): a defect multiplier is h * weight * costate
-        tau = self.tau[1:]
-        b = np.zeros(self.d)
-        for j in range(self.d):
-            p = np.poly1d([1.0])
-            for m in range(self.d):
-                if m != j:
-                    p *= np.poly1d([1.0, -tau[m]]) / (tau[j] - tau[m])
-            b[j] = np.polyint(p)(1.0)
-        return b
+        return np.array([np.polyint(p)(1.0) for p in _lagrange(self.tau[1:])])
 
     def multipliers_from(self, sol: "OCPSolution"):
         """Initial multipliers (lam_x, lam_g) from another mesh's solution, for a warm start.
 
-        A defect multiplier approximates h * b_j * p(t) (quadrature weight b_j, costate p)
+        A defect multiplier approximates h * b_j * p(t) (quadrature weight b_j, costate p;
+        the costate estimate of Gauss/Radau collocation, Garg et al. 2010, Automatica 46:1843)
         and so does a collocation state's or a drive's bound multiplier (with h alone for
         the drive): each is divided by its old h * b_j, interpolated in time as a costate
         and multiplied by the new h * b_j.  Continuity multipliers (Legendre) are costates

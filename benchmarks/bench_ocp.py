@@ -10,7 +10,7 @@
   time and wall time (no forward checks);
 - direct collocation (Radau IIA of each ``--degrees``, the arm at collocation.SHARPNESS
   unless ``--sharpness``): (a) hold B for 0.5 s against a 2 deg perturbation (least extra
-  drive, static guess), (b) reach A -> B in 0.8 s (``--reach-objective``, default least
+  drive, guess simulated under B's static pattern), (b) reach A -> B in 0.8 s (``--reach-objective``, default least
   effort; guess simulated under B's static pattern), at each of ``--meshes`` intervals,
   each solved on ``--coarse`` intervals first and refined (times and iterations of both
   stages summed),
@@ -44,7 +44,7 @@ def main():
     ap.add_argument("--sharpness", type=float, default=collocation.SHARPNESS)
     ap.add_argument("--reach-objective", default="effort", choices=("effort", "deviation"))
     ap.add_argument("--coarse", default="10",
-                    help="intervals of the first solve, refined to N with its multipliers ('none': N directly)")
+                    help="intervals of the first solve, then refined to N ('none': N directly)")
     ap.add_argument("--skip-collocation", action="store_true")
     args = ap.parse_args()
 
