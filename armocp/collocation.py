@@ -30,13 +30,16 @@ Dynamics are the arm's own ``f(x, u)`` -- one SX graph mapped over all collocati
 the mesh algebra as products with constant sparse matrices.  The fascicle-speed defects are
 divided by F0/(m_eff L0): they become the muscle-mass force balance in implicit form,
 (m_eff L0/F0) dV/dt = F_SE - F_CE, in F0, instead of rows with coefficients ~1e5.
-IPOPT gets the constraint Jacobian and the Lagrangian Hessian assembled from one interval's
-SX derivatives mapped over the mesh (:meth:`Collocation._derivatives`; equal to CasADi's AD
-of the whole NLP, tested): measured on the reach at 50 intervals, 41 ms per Hessian and 15
-ms per Jacobian, against 158 and 86 ms from AD through the mapped MX graph.  The rest of an
-iteration is MUMPS (about 0.2 s at 50 intervals: one to four factorisations, the inertia
-corrections, of a 21 000-row KKT system with 2.5 million entries in its factors; the
-orderings AMD, AMF, PORD, METIS, QAMD were within 15 % of each other).
+IPOPT gets the constraint Jacobian and the Lagrangian Hessian assembled from one collocation
+point's derivatives mapped over the mesh (:meth:`Collocation._derivatives`; equal to CasADi's
+AD of the whole NLP, tested), compiled to C by default (``compiled=True``; built once per
+machine, ~10 s, and cached; CasADi's virtual machine with ``compiled=False`` or, with a
+warning, when there is no C compiler).  Measured on the reach at 50 intervals, degree 2:
+Hessian ~10 ms and Jacobian ~5 ms per call compiled, 41 and 15 ms in the virtual machine,
+158 and 86 ms from AD through the mapped MX graph.  The rest of an iteration is MUMPS (about
+0.13 s at 50 intervals: one to four factorisations, the inertia corrections, of a 21 000-row
+KKT system with 2.5 million entries in its factors; the orderings AMD, AMF, PORD, METIS,
+QAMD were within 15 % of each other).
 MUMPS runs with pivot tolerance 1e-2 (IPOPT's default 1e-6 let it misjudge the inertia of
 these KKT systems: 1e7-1e14 Hessian regularisation and stalls at feasible points), and the
 constraint block is always regularised (IPOPT's ``perturb_always_cd``; measured on the hold
@@ -56,9 +59,9 @@ perturbation; least extra drive over the static pattern) and :func:`reach_proble
 (point-to-point, least effort).  Both start from a guess that satisfies the dynamics: the
 arm simulated under a static pattern (:meth:`Collocation.guess_simulated`).  Both are
 solved on a coarse mesh (10 intervals) first and refined from the coarse plan re-simulated
-on the fine mesh, a warm start (:func:`refine`): the slow search -- about 120 of the
-iterations, for the burst-coast-brake pattern of the least-effort reach -- runs at 40 ms
-per iteration instead of 0.25-0.4 s at 50 intervals.  A solve that
+on the fine mesh, a warm start (:func:`refine`): the slow search -- about 100 of the
+iterations, for the burst-coast-brake pattern of the least-effort reach -- runs at ~20 ms
+per iteration instead of ~0.17 s at 50 intervals.  A solve that
 does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
 largest violated constraint group; the flagged solution is ``error.result``.  Measured
 iterations and times: ``benchmarks/bench_ocp.py`` and the issue-7 notes.
@@ -68,13 +71,14 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 import weakref
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from .errors import ParameterError, SolverError
+from .errors import BuildError, ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
 
 def _lagrange(nodes) -> list:
@@ -89,8 +93,11 @@ def _lagrange(nodes) -> list:
     return basis
 
 
-#: per-interval derivative Functions by arm and degree (Collocation._interval_functions)
-_INTERVAL_FUNCTIONS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+#: one collocation point's dynamics and derivatives by arm, SX or compiled (Collocation._point_functions)
+_POINT_FUNCTIONS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+#: optimisation flag for the compiled point functions: -O1 compiles the Hessian in 8 s and
+#: runs it as fast as -O2 (14 s) or -O3 (21 s) (measured, gcc 12, va6)
+COMPILE_OPT = "-O1"
 
 __all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "stage_meshes", "SHARPNESS"]
 
@@ -182,14 +189,15 @@ class OCPSolution:
 class Collocation:
     """Direct collocation of the arm (see the module docstring).
 
-    ``Collocation(arm, N, T, degree=2, scheme="radau", objective="effort", ipopt=None)``:
-    ``N`` intervals (integer >= 2) on [0, T] (T in s).  The NLP is built once; :meth:`solve`
-    takes the initial state, the target posture and (for ``"deviation"``) the reference
-    pattern as parameters.
+    ``Collocation(arm, N, T, degree=2, scheme="radau", objective="effort", ipopt=None,
+    compiled=True)``: ``N`` intervals (integer >= 2) on [0, T] (T in s).  The NLP is built
+    once; :meth:`solve` takes the initial state, the target posture and (for ``"deviation"``)
+    the reference pattern as parameters.  ``compiled``: the point derivatives as compiled C
+    (see the module docstring); ``self.compiled`` says whether they are.
     """
 
     def __init__(self, arm, N: int, T: float, degree: int = 2, scheme: str = "radau", objective: str = "effort",
-                 ipopt: dict | None = None):
+                 ipopt: dict | None = None, compiled: bool = True):
         if arm.massless:
             raise ParameterError("collocation is built for the mass-model arm (VirtualArm(massless=False))")
         if isinstance(N, bool) or not isinstance(N, int) or N < 2:
@@ -203,6 +211,7 @@ class Collocation:
         if objective not in ("effort", "deviation"):
             raise ParameterError(f"objective {objective!r}; expected 'effort' or 'deviation'")
         self.arm, self.N, self.T, self.d, self.scheme, self.objective = arm, N, float(T), degree, scheme, objective
+        self.compiled = bool(compiled)
         nm = len(arm.muscles)
         idx = list(range(2 * arm.nq))
         for m in arm.muscles:
@@ -288,7 +297,7 @@ class Collocation:
         dev = U - ca.repmat(aref, 1, N) if self.objective == "deviation" else U
         J = h * ca.sumsqr(dev)
         t0 = time.perf_counter()
-        jac_g, hess_lag = self._derivatives(w, P, g, J, ca.sparsify(K), n_mesh)
+        jac_g, hess_lag = self._derivatives(w, P, g, J, ca.sparsify(K), n_mesh, Er)
         self.solver = ca.nlpsol("collocation", "ipopt", {"x": w, "p": P, "f": J, "g": g},
                                 {"ipopt": ipopt, "print_time": False, "jac_g": jac_g, "hess_lag": hess_lag})
         self.build_time_s = time.perf_counter() - t0
@@ -300,39 +309,54 @@ class Collocation:
         self._g = ca.Function("g", [w, P], [g])
         self.nlp = {"x": w, "p": P, "f": J, "g": g}     # the NLP as MX expressions (for checks)
 
-    def _derivatives(self, w, P, g, J, K, n_mesh):
-        """Constraint Jacobian and Lagrangian Hessian assembled from one interval's SX
-        derivatives, mapped over the mesh.
+    def _derivatives(self, w, P, g, J, K, n_mesh, Up):
+        """Constraint Jacobian and Lagrangian Hessian assembled from one collocation point's
+        SX derivatives, mapped over the mesh.
 
         Only the dynamics -F(z, u)/s in the defects are nonlinear; the mesh algebra, the
         boundary rows and the objective are linear or quadratic, so their derivatives are
         constant matrices (``K``: the Jacobian of the defects with the dynamics as a free
-        placeholder).  The dynamics' part is block
-        diagonal, one block per interval ([Z_k; alpha_k], the d points share alpha_k).
-        CasADi's own AD of the mapped MX graph gives the same matrices (tested) at 4-6x
-        the cost per call (measured at 50 intervals: Hessian 158 vs 41 ms, Jacobian 86 vs
-        15 ms); the interval's derivatives in SX are plain sparse expression graphs, built
-        once per arm and degree (:meth:`_interval_functions`).  The mapped outputs are the
-        blocks side by side, whose nonzeros are in the order of the block-diagonal matrix: a
-        sparsity cast places them."""
+        placeholder).  The dynamics' part is block diagonal, one block per interval
+        ([Z_k; alpha_k]: the point's state rows are their own, the d points of an interval
+        share alpha_k).  CasADi's own AD of the mapped MX graph gives the same matrices
+        (tested) at 4-6x the cost per call (measured at 50 intervals: Hessian 158 vs 41 ms,
+        Jacobian 86 vs 15 ms, with the point derivatives in CasADi's SX virtual machine).
+        The point derivatives (:meth:`_point_functions`) are mapped over all N*d points; their
+        state blocks come out in the order of the block-diagonal matrix, so a sparsity cast
+        places them; the alpha columns are gathered interval by interval (a fixed nonzero
+        permutation), and the d points' alpha-alpha blocks summed per interval (a product
+        with the constant matrix Up's pattern)."""
         N, d, nx, nm = self.N, self.d, self.nx, self.nm
-        nz = nx * d
-        jac_fn, hess_fn = self._interval_functions()
-        nX, nZ, nU = n_mesh * nx, N * nz, N * nm     # layout of w: [mesh points (Legendre); Z; U]
-        Zw, Uw = ca.reshape(w[nX:nX + nZ], nz, N), ca.reshape(w[nX + nZ:], nm, N)
+        n_pts = N * d
+        jac_fn, hess_fn = self._point_functions()
+        nX, nZ, nU = n_mesh * nx, n_pts * nx, N * nm     # layout of w: [mesh points (Legendre); Z; U]
+        Zp, Uw = ca.reshape(w[nX:nX + nZ], nx, n_pts), ca.reshape(w[nX + nZ:], nm, N)
+        Ua = ca.mtimes(Uw, ca.sparsify(ca.DM(Up)))   # alpha at every point
         ng = g.numel()
         lam_g, lam_f = ca.MX.sym("lam_g", ng), ca.MX.sym("lam_f")
-        Lw = ca.reshape(lam_g[:nZ], nz, N)        # the defects come first, point-major like Z
+        Lp = ca.reshape(lam_g[:nZ], nx, n_pts)    # the defects come first, point-major like Z
 
-        def mapped(fn, args):
-            # the interval function mapped over the mesh; each output cast onto the
-            # block-diagonal pattern of its N blocks
-            res = fn.map(N, "serial")(*args)
-            res = res if isinstance(res, (list, tuple)) else [res]
-            return [ca.sparsity_cast(r, ca.diagcat(*[fn.sparsity_out(i)] * N)) for i, r in enumerate(res)]
+        def diag(r, sp, n):                       # mapped blocks side by side -> block diagonal
+            return ca.sparsity_cast(r, ca.diagcat(*[sp] * n))
 
-        Jz, Ja = mapped(jac_fn, [Zw, Uw])
-        Hzz, Hza, Haa = mapped(hess_fn, [Zw, Uw, Lw])
+        def per_interval(r, sp):
+            # the d points' (nx x nm) blocks of each interval stacked: nonzeros regathered
+            # column by column of the interval's (nx*d x nm) block
+            cols = sp.colind()
+            perm = [(k * d + j) * sp.nnz() + i for k in range(N) for c in range(sp.size2())
+                    for j in range(d) for i in range(cols[c], cols[c + 1])]
+            return diag(r.nz[perm], ca.vertcat(*[ca.MX(sp)] * d).sparsity(), N)
+
+        def summed(r, sp):
+            # sum of the d points' (nm x nm) blocks of each interval
+            v = ca.reshape(ca.sparsity_cast(r, ca.Sparsity.dense(sp.nnz() * n_pts, 1)), sp.nnz(), n_pts)
+            return diag(ca.mtimes(v, ca.sparsify(ca.DM(Up.T))), sp, N)
+
+        jx, ju = jac_fn.map(n_pts, "serial")(Zp, Ua)
+        hxx, hxu, huu = hess_fn.map(n_pts, "serial")(Zp, Ua, Lp)
+        Jz, Ja = diag(jx, jac_fn.sparsity_out(0), n_pts), per_interval(ju, jac_fn.sparsity_out(1))
+        Hzz = diag(hxx, hess_fn.sparsity_out(0), n_pts)
+        Hza, Haa = per_interval(hxu, hess_fn.sparsity_out(1)), summed(huu, hess_fn.sparsity_out(2))
         jac = ca.vertcat(ca.horzcat(ca.MX(nZ, nX), Jz, Ja), ca.MX(ng - nZ, nX + nZ + nU)) + K
         w0, p0 = np.zeros(w.numel()), np.zeros(P.numel())
         Hobj = ca.sparsify(ca.Function("hobj", [w, P], [ca.triu(ca.hessian(J, w)[0])])(w0, p0))
@@ -344,24 +368,38 @@ class Collocation:
                                ["hess_gamma_x_x"])
         return jac_g, hess_lag
 
-    def _interval_functions(self):
-        """One interval's dynamics derivatives as SX Functions, (z, alpha) -> (Jz, Ja) and
-        (z, alpha, lam) -> (triu Hzz, Hza, triu Haa), with z = [Z_k] (nx*d) and -F/s the
-        nonlinear part of the defects.  They depend on the arm and the degree only, and take
-        ~2 s to build: cached per arm and degree."""
-        cache = _INTERVAL_FUNCTIONS.setdefault(self.arm, {})
-        nx, nm, d = self.nx, self.nm, self.d
-        if d not in cache:
-            zk, uk, lk = ca.SX.sym("z", nx * d), ca.SX.sym("a", nm), ca.SX.sym("lam", nx * d)
-            inv_s = ca.DM(1.0 / self._row_scale())
-            Fk = ca.vertcat(*[-self.f(zk[j * nx:(j + 1) * nx], uk) * inv_s for j in range(d)])
-            Hk = ca.hessian(ca.dot(lk, Fk), ca.vertcat(zk, uk))[0]
-            nz = nx * d
-            cache[d] = (ca.Function("interval_jacobian", [zk, uk], [ca.jacobian(Fk, zk), ca.jacobian(Fk, uk)],
-                                    {"cse": True}),
-                        ca.Function("interval_hessian", [zk, uk, lk],
-                                    [ca.triu(Hk[:nz, :nz]), Hk[:nz, nz:], ca.triu(Hk[nz:, nz:])], {"cse": True}))
-        return cache[d]
+    def _point_functions(self):
+        """The derivatives of the dynamics at one collocation point: ``point_jacobian``
+        (x, alpha) -> (d(-f/s)/dx, d(-f/s)/dalpha) and ``point_hessian`` (x, alpha, lam) ->
+        (triu d2/dx2, d2/dx dalpha, triu d2/dalpha2) of lam . (-f/s), s the defect row scale.
+        SX Functions (~0.8 s to build), or with ``compiled`` the same graphs as C
+        (:func:`armocp.export.cached_library`, ``cc -O1``: ~10 s once per machine; measured
+        per point, virtual machine vs C: Hessian 0.43 vs 0.09 ms, Jacobian 0.12 vs 0.05 ms).
+        The constraints themselves stay in the virtual machine (f: 0.07 ms per point), where
+        CasADi can differentiate them for its own bookkeeping.  Cached per arm."""
+        cache = _POINT_FUNCTIONS.setdefault(self.arm, {})
+        if self.compiled not in cache:
+            if False not in cache:
+                nx, nm = self.nx, self.nm
+                x, u, lam = ca.SX.sym("x", nx), ca.SX.sym("alpha", nm), ca.SX.sym("lam", nx)
+                F = -self.f(x, u) * ca.DM(1.0 / self._row_scale())
+                H = ca.hessian(ca.dot(lam, F), ca.vertcat(x, u))[0]
+                cache[False] = (
+                    ca.Function("point_jacobian", [x, u], [ca.jacobian(F, x), ca.jacobian(F, u)], {"cse": True}),
+                    ca.Function("point_hessian", [x, u, lam], [ca.triu(H[:nx, :nx]), H[:nx, nx:], ca.triu(H[nx:, nx:])],
+                                {"cse": True}))
+            if self.compiled:
+                from .export import cached_library
+                try:
+                    lib = cached_library(cache[False], f"armocp_{self.arm.config}_collocation", opt=COMPILE_OPT)
+                except BuildError as exc:
+                    warnings.warn(f"collocation derivatives not compiled ({exc}); they run in CasADi's virtual "
+                                  "machine, about 4x slower per Hessian (Collocation(..., compiled=False) "
+                                  "says so explicitly)", RuntimeWarning, stacklevel=4)
+                    self.compiled = False
+                    return cache[False]
+                cache[True] = tuple(lib[fn.name()] for fn in cache[False])
+        return cache[self.compiled]
 
     def _row_scale(self):
         # divide each fascicle-speed defect by F0/(m_eff L0) (L0/s^2 per F0): the stiff
@@ -647,7 +685,7 @@ def refine(sol: OCPSolution, N: int, *, guess: str = "resimulated", ipopt: dict 
         raise ParameterError(f"guess {guess!r}; expected one of {sorted(REFINE_IPOPT)}")
     old = sol.colloc
     c = Collocation(old.arm, N, old.T, degree=old.d, scheme=old.scheme, objective=old.objective,
-                    ipopt=dict(REFINE_IPOPT[guess], **(ipopt or {})))
+                    ipopt=dict(REFINE_IPOPT[guess], **(ipopt or {})), compiled=old.compiled)
     pr = sol.problem
     if guess == "resimulated":
         w0, lam0 = c.guess_resimulated(sol), None
@@ -684,11 +722,12 @@ def stage_meshes(coarse, N) -> list:
     return meshes
 
 
-def _staged(arm, N, T, coarse, objective, kw, solve_on):
+def _staged(arm, N, T, coarse, objective, kw, solve_on, first_ipopt=None):
     """Solve on the first of :func:`stage_meshes` and refine through the others;
-    ``solve_on(c)`` solves the problem on the Collocation ``c``."""
+    ``solve_on(c)`` solves the problem on the Collocation ``c``; ``first_ipopt``: IPOPT
+    options of the first solve only (the user's ``kw["ipopt"]`` override them)."""
     first, *finer = stage_meshes(coarse, N)
-    c = Collocation(arm, first, T, objective=objective, **kw)
+    c = Collocation(arm, first, T, objective=objective, **dict(kw, ipopt=dict(first_ipopt or {}, **(kw.get("ipopt") or {}))))
     sol = solve_on(c)
     for n in finer:
         c, sol = refine(sol, n, ipopt=kw.get("ipopt"))
@@ -712,7 +751,7 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
     guess, 68 (12x the time) from the constant one.  Solved on ``coarse`` intervals first
     (default 10; None or not below N: directly) and refined to N (:func:`refine`, at most
     :data:`REFINE_RATIO` times finer per stage): 17 + 13
-    iterations, 3.2 s, instead of 19 and 5.6 s, to the same optimum.  ``kw``: degree, scheme, ipopt of :class:`Collocation` (on every mesh).
+    iterations, 3.2 s, instead of 19 and 5.6 s, to the same optimum.  ``kw``: degree, scheme, ipopt, compiled of :class:`Collocation` (on every mesh).
     Returns (Collocation, OCPSolution)."""
     if guess not in ("simulated", "constant"):
         raise ParameterError(f"guess {guess!r}; expected 'simulated' or 'constant'")
@@ -751,7 +790,7 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
     (:meth:`Collocation.guess_simulated`; it heads for the end posture, the dynamics hold
     exactly, only the final conditions are off).  From a minimum-jerk joint path with the
     muscles settled along it, IPOPT did not converge within 200 s at 25 or 50 intervals.
-    ``kw``: degree, scheme, ipopt of :class:`Collocation` (on every mesh).  Returns
+    ``kw``: degree, scheme, ipopt, compiled of :class:`Collocation` (on every mesh).  Returns
     (Collocation, OCPSolution); ``solution.stages`` lists the solves."""
     _check_static(start, "start")
     _check_static(end, "end")

@@ -295,18 +295,20 @@ def find_compiler() -> str:
     raise BuildError(f"no C compiler: {where} (PATH={os.environ.get('PATH', '')!r}); {INSTALL_HINT}")
 
 
-def _compile(cc: str, sources, library: Path) -> tuple[list[list[str]], float]:
-    """Compile C ``sources`` into the shared ``library`` (``cc -O2 -fPIC``): one command for one
-    source; several are compiled concurrently to objects and linked (the step and the rest
-    of the model are two large files: this halves the wall time on two cores)."""
+def _compile(cc: str, sources, library: Path, opt: str = CFLAGS[0]) -> tuple[list[list[str]], float]:
+    """Compile C ``sources`` into the shared ``library`` (``cc -O2 -fPIC``, or the optimisation
+    flag ``opt``): one command for one source; several are compiled concurrently to objects
+    and linked (the step and the rest of the model are two large files: this halves the wall
+    time on two cores)."""
     sources = [Path(s) for s in ([sources] if isinstance(sources, (str, Path)) else sources)]
+    flags = (opt, *CFLAGS[1:])
     if len(sources) == 1:
-        cmds = [[cc, *CFLAGS, str(sources[0]), "-o", str(library), "-lm"]]
+        cmds = [[cc, *flags, str(sources[0]), "-o", str(library), "-lm"]]
         link = None
     else:
         objs = [library.with_name(src.stem + ".o") for src in sources]
-        cmds = [[cc, *CFLAGS[:2], "-c", str(src), "-o", str(obj)] for src, obj in zip(sources, objs)]
-        link = [cc, CFLAGS[2], *CFLAGS[:2], *map(str, objs), "-o", str(library), "-lm"]
+        cmds = [[cc, *flags[:2], "-c", str(src), "-o", str(obj)] for src, obj in zip(sources, objs)]
+        link = [cc, flags[2], *flags[:2], *map(str, objs), "-o", str(library), "-lm"]
     t0 = time.perf_counter()
     procs = []
     try:
@@ -576,27 +578,28 @@ def cache_dir() -> Path:
     return Path(base) / "armocp"
 
 
-def compiled_ode(arm) -> ca.Function:
-    """The arm's ODE as compiled C, ready for ``casadi.integrator(..., "cvodes", fun, ...)``:
-    the library's ``(x, u) -> ode`` (with its Jacobian ``jac_...`` in the same library, which
-    CVODES uses) wrapped by :func:`dae_function` into the integrator's signature
-    ``(t, x, z, p, u) -> (ode, alg, quad, zero)`` that CasADi 3.8 requires.
+def cached_library(functions, name: str, opt: str = CFLAGS[0]) -> dict[str, ca.Function]:
+    """The CasADi ``functions`` compiled to C, as ``casadi.external`` Functions keyed by name.
 
-    Built once per arm object in a process and once per machine: the library is cached in
-    :func:`cache_dir` under a name keyed on the armocp and CasADi versions and a hash of the
-    generated C; it is compiled to a temporary file and renamed into place (atomic)."""
-    _check_ode_arm(arm)
-    try:
-        return _ODE[arm]
-    except (KeyError, TypeError):
-        pass
-    fn = symbolic_functions(arm, functions=["ode"])["ode"]
-    name = fn.name()
-    cg = ca.CodeGenerator(name + ".c")
-    cg.add(fn)
-    cg.add(ode_jacobian(arm))
-    src = cg.dump()
-    key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{src}".encode()).hexdigest()[:16]
+    Compiled once per machine: the shared library is cached in :func:`cache_dir` as
+    ``<name>-<key>.so``, the key a hash of the armocp and CasADi versions, ``opt`` (the
+    compiler's optimisation flag) and the generated C, so any change of the expression graphs
+    builds a new one.  Each function is a C file of its own (compiled concurrently), built in a
+    temporary directory and renamed into place (atomic: concurrent builders produce the
+    same file).  Raises :class:`~armocp.errors.BuildError` without a C compiler, with an
+    unwritable cache or when the compiler fails."""
+    functions = list(functions)
+    sources = {}
+    for fn in functions:
+        cg = ca.CodeGenerator(fn.name() + ".c")
+        cg.add(fn)
+        sources[fn.name()] = cg.dump()
+    return _cached(sources, name, opt, [fn.name() for fn in functions])
+
+
+def _cached(sources: dict, name: str, opt: str, exported) -> dict[str, ca.Function]:
+    text = "\n".join(f"// {k}\n{v}" for k, v in sources.items())
+    key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{opt}\n{text}".encode()).hexdigest()[:16]
     directory = cache_dir()
     lib = directory / f"{name}-{key}.so"
     if not lib.is_file():
@@ -608,16 +611,39 @@ def compiled_ode(arm) -> ca.Function:
             raise BuildError(f"cache directory {str(directory)!r} is not writable ({exc}); set ARMOCP_CACHE "
                              "to a writable directory") from exc
         try:
-            c_file = tmp / (name + ".c")
-            c_file.write_text(src)
-            _compile(cc, [c_file], tmp / lib.name)
-            os.replace(tmp / lib.name, lib)  # atomic: concurrent builders produce the same file
+            c_files = []
+            for stem, src in sources.items():
+                c_files.append(tmp / (stem + ".c"))
+                c_files[-1].write_text(src)
+            _compile(cc, c_files, tmp / lib.name, opt)
+            os.replace(tmp / lib.name, lib)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     try:
-        ext = ca.external(name, str(lib))
+        return {n: ca.external(n, str(lib)) for n in exported}
     except RuntimeError as exc:
         raise BuildError(f"cannot load the cached library {str(lib)!r}: {exc}; delete it to rebuild") from exc
+
+
+def compiled_ode(arm) -> ca.Function:
+    """The arm's ODE as compiled C, ready for ``casadi.integrator(..., "cvodes", fun, ...)``:
+    the library's ``(x, u) -> ode`` (with its Jacobian ``jac_...`` in the same library, which
+    CVODES uses) wrapped by :func:`dae_function` into the integrator's signature
+    ``(t, x, z, p, u) -> (ode, alg, quad, zero)`` that CasADi 3.8 requires.
+
+    Built once per arm object in a process and once per machine (:func:`cached_library`'s
+    cache; the ODE and its Jacobian are one C file)."""
+    _check_ode_arm(arm)
+    try:
+        return _ODE[arm]
+    except (KeyError, TypeError):
+        pass
+    fn = symbolic_functions(arm, functions=["ode"])["ode"]
+    name = fn.name()
+    cg = ca.CodeGenerator(name + ".c")
+    cg.add(fn)
+    cg.add(ode_jacobian(arm))
+    ext = _cached({name: cg.dump()}, name, CFLAGS[0], [name])[name]
     out = dae_function(ext, arm.nx, arm.nu)
     try:
         _ODE[arm] = out

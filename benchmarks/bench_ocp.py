@@ -2,7 +2,7 @@
 
     python benchmarks/bench_ocp.py [--wall-cap SECONDS] [--meshes 25,50,100] [--degrees 1,2]
                                    [--sharpness K] [--reach-objective effort|deviation]
-                                   [--coarse 10|none] [--skip-collocation]
+                                   [--coarse 10|none] [--vm] [--skip-collocation]
 
 - one static posture solve (solve_posture at B, lambda_min floor 3 N m/rad), NLP built
   once (build time reported separately) -- IPOPT time and iterations, median of 5;
@@ -18,6 +18,8 @@
   so a cap hit shows as Maximum_WallTime_Exceeded, never as a time.  A solved plan is
   re-simulated with CVODES and the largest distance between planned and simulated hand
   paths is printed; the reach solved at 50 intervals is then refined to 100 (``--refine``).
+  The point derivatives run as compiled C (``Collocation(compiled=True)``, the default: built
+  once per machine, ~10 s, and cached) or, with ``--vm``, in CasADi's virtual machine.
 Targets (issue 7): ladder < 2 s; hold at 50 intervals < 5 s; reach at 50 intervals < 10 s.
 For scale: OpenSim Moco ~30 s (hold) and 45-55 s (reach) at 50 intervals on a comparable arm.
 """
@@ -45,6 +47,8 @@ def main():
     ap.add_argument("--reach-objective", default="effort", choices=("effort", "deviation"))
     ap.add_argument("--coarse", default="10",
                     help="intervals of the first solve, then refined to N ('none': N directly)")
+    ap.add_argument("--vm", action="store_true",
+                    help="collocation derivatives in CasADi's virtual machine instead of compiled C")
     ap.add_argument("--skip-collocation", action="store_true")
     args = ap.parse_args()
 
@@ -85,6 +89,10 @@ def main():
     B = ocp.solve_posture(carm, qB, stiffness=2.0)
     cap = {"max_wall_time": args.wall_cap}
     coarse = None if args.coarse == "none" else int(args.coarse)
+    t = time.perf_counter()
+    probe = collocation.Collocation(carm, 2, 0.1, compiled=not args.vm)
+    print(f"collocation point derivatives: {'compiled C' if probe.compiled else 'CasADi virtual machine'}, "
+          f"ready in {time.perf_counter() - t:.1f} s (compiled: built once per machine and cached)")
     solved = {}
     for N in [int(v) for v in args.meshes.split(",")]:
         for name in ("hold", "reach"):
@@ -92,10 +100,12 @@ def main():
                 t = time.perf_counter()
                 try:
                     if name == "hold":
-                        c, s = collocation.hold_problem(B, T=0.5, N=N, degree=d, ipopt=cap, coarse=coarse)
+                        c, s = collocation.hold_problem(B, T=0.5, N=N, degree=d, ipopt=cap, coarse=coarse,
+                                                        compiled=probe.compiled)
                     else:
                         c, s = collocation.reach_problem(A, B, T=0.8, N=N, degree=d, ipopt=cap,
-                                                         objective=args.reach_objective, coarse=coarse)
+                                                         objective=args.reach_objective, coarse=coarse,
+                                                         compiled=probe.compiled)
                     solved[(name, N, d)] = s
                     extra = (f"objective ({c.objective}) {s.objective:.5g} s; re-simulated hand path within "
                              f"{1000 * s.hand_error().max():.3f} mm of the plan")

@@ -247,15 +247,18 @@ def test_every_constraint_row_depends_on_the_variables(arm, scheme):
         np.testing.assert_array_equal(X[:, 0], x0)
 
 
-@pytest.mark.parametrize("scheme, objective", [("radau", "effort"), ("legendre", "deviation")])
-def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective):
+@pytest.mark.parametrize("scheme, objective, compiled", [("radau", "effort", True), ("radau", "effort", False),
+                                                          ("legendre", "deviation", True)])
+def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective, compiled):
     """The constraint Jacobian and Lagrangian Hessian IPOPT uses are assembled from one
-    interval's SX derivatives (sparsity casts, constant mesh algebra); CasADi's own AD of the
-    whole MX graph of the NLP is the independent reference.  At a random point inside the
-    bounds, random multipliers."""
+    collocation point's derivatives (sparsity casts, a nonzero permutation for the alpha
+    columns, constant mesh algebra), evaluated by CasADi's virtual machine or compiled to C;
+    CasADi's own AD of the whole MX graph of the NLP is the independent reference.  At a
+    random point inside the bounds, random multipliers."""
     import casadi as ca
 
-    c = co.Collocation(arm, 4, 0.3, scheme=scheme, objective=objective)
+    c = co.Collocation(arm, 4, 0.3, scheme=scheme, objective=objective, compiled=compiled)
+    assert c.compiled == compiled
     rng = np.random.default_rng(7)
     lo, hi = c.lbw.copy(), c.ubw.copy()
     lo[~np.isfinite(lo)], hi[~np.isfinite(hi)] = -1.0, 1.0
@@ -274,3 +277,18 @@ def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective
     for mine, want in ((ca.densify(J).full(), J_ref), (ca.densify(H).full(), H_ref)):
         assert np.abs(want).max() > 1.0            # not a comparison of zeros
         np.testing.assert_allclose(mine, want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
+def test_without_a_compiler_the_derivatives_fall_back_to_the_virtual_machine(posture_B, tmp_path, monkeypatch):
+    """No C compiler and nothing cached: a clear warning naming the reason, and the same
+    problem still solves (on the virtual machine)."""
+    monkeypatch.setenv("ARMOCP_CACHE", str(tmp_path / "empty-cache"))
+    monkeypatch.setenv("CC", "armocp-no-such-compiler")
+    fresh = VirtualArm("va6", smooth=co.SHARPNESS)     # no compiled functions cached in-process
+    with pytest.warns(RuntimeWarning, match=r"not compiled.*armocp-no-such-compiler.*virtual machine"):
+        c = co.Collocation(fresh, 5, 0.5, objective="deviation")
+    assert not c.compiled
+    q, alpha = posture_B.q + np.radians([1.0, -1.0]), np.clip(posture_B.alpha, 0, 1)
+    x0 = c.reduce(fresh.steady_state(q, alpha, 0.3, 0.3))
+    sol = c.solve(x0, posture_B.q, alpha_ref=alpha, w0=c.guess_simulated(x0, alpha))
+    assert sol.success and np.abs(sol.x[-1, :2] - posture_B.q).max() < 1e-8
