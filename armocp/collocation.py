@@ -61,7 +61,9 @@ arm simulated under a static pattern (:meth:`Collocation.guess_simulated`).  Bot
 solved on a coarse mesh (10 intervals) first and refined from the coarse plan re-simulated
 on the fine mesh, a warm start (:func:`refine`): the slow search -- about 100 of the
 iterations, for the burst-coast-brake pattern of the least-effort reach -- runs at ~20 ms
-per iteration instead of ~0.17 s at 50 intervals.  A solve that
+per iteration instead of ~0.17 s at 50 intervals.  The reach's first solve uses IPOPT's
+monotone barrier update (:data:`REACH_FIRST_IPOPT`), the hold and the refinements the
+adaptive one (:data:`IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`).  A solve that
 does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
 largest violated constraint group; the flagged solution is ``error.result``.  Measured
 iterations and times: ``benchmarks/bench_ocp.py`` and the issue-7 notes.
@@ -110,6 +112,16 @@ STATE_BOUNDS = {"fint": (-0.5, 2.5), "feff": (-0.5, 2.5), "Y": (0.0, 1.05), "sag
 IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print_level": 0,
                   "linear_solver": "mumps", "mumps_pivtol": 1e-2, "perturb_always_cd": "yes", "sb": "yes",
                   "mu_strategy": "adaptive"}
+#: IPOPT options of the first (coarse or direct) solve of :func:`reach_problem`: the
+#: monotone (Fiacco-McCormick) barrier update, IPOPT's own default, instead of the adaptive
+#: one -- the reach starts far from its optimum (the guess's effort is ~10x the optimal one).
+#: Measured on 10 intervals, degree 2, then refined to 50 (adaptive), iterations monotone
+#: against adaptive first stage: A -> B 102 + 37 against 122-152 + 38; B -> A 121 + 29
+#: against 79 + 74 (and a 3 % higher optimum); the large reach A -> C solved in 166 + 59
+#: against 403 + 66 with the derivatives in the virtual machine, but neither within 150 s
+#: with the compiled ones (rounding-level differences, another path).  The hold starts
+#: near its optimum and keeps the adaptive update (17 + 13 iterations against 37 + 49).
+REACH_FIRST_IPOPT = {"mu_strategy": "monotone"}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter).
 #: Measured on the least-effort reach refined from one 10-interval plan to 50: re-simulated guess
@@ -781,9 +793,11 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
     Solved first on ``coarse`` intervals (default 10; None or not below N: directly) and
     then refined to N (:func:`refine`, at most :data:`REFINE_RATIO` times finer per stage,
     e.g. 10 -> 50 -> 100): the search for the burst-coast-brake pattern runs on
-    the small NLP.  Measured at 50 intervals, degree 2: 122 + 38 iterations, 4.9 + 10.3 s,
-    against 201 iterations and 85 s when the 50 intervals start from the guess directly
-    (and a lower local optimum, 0.222 vs 0.250 s).  The least-effort reach has many local
+    the small NLP, with IPOPT's monotone barrier update (:data:`REACH_FIRST_IPOPT`; options
+    in ``kw["ipopt"]`` override it, and the refinements' :data:`REFINE_IPOPT`).  Measured
+    at 50 intervals, degree 2, compiled derivatives: 102 + 37 iterations, 2.1 + 6.5 s;
+    session-3 code solving the 50 intervals directly from the guess: 201 iterations, 85 s
+    (and a higher local optimum, 0.250 vs 0.222 s).  The least-effort reach has many local
     optima within a few per cent; which one the coarse solve finds changes with details
     as small as the guess's integration error (0.244 or 0.225 s on 10 intervals).
     Initial guess: the arm simulated from the start under the end's static pattern
@@ -803,4 +817,4 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
         x0 = c.reduce(x_start)
         return c.solve(x0, end.q, alpha_ref=ref, w0=c.guess_simulated(x0, end.alpha))
 
-    return _staged(start.arm, N, T, coarse, objective, kw, solve_on)
+    return _staged(start.arm, N, T, coarse, objective, kw, solve_on, first_ipopt=REACH_FIRST_IPOPT)
