@@ -73,14 +73,13 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 import weakref
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from .errors import BuildError, ParameterError, SolverError
+from .errors import ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
 
 def _lagrange(nodes) -> list:
@@ -401,16 +400,11 @@ class Collocation:
                     ca.Function("point_hessian", [x, u, lam], [ca.triu(H[:nx, :nx]), H[:nx, nx:], ca.triu(H[nx:, nx:])],
                                 {"cse": True}))
             if self.compiled:
-                from .export import cached_library
-                try:
-                    lib = cached_library(cache[False], f"armocp_{self.arm.config}_collocation", opt=COMPILE_OPT)
-                except BuildError as exc:
-                    warnings.warn(f"collocation derivatives not compiled ({exc}); they run in CasADi's virtual "
-                                  "machine, about 4x slower per Hessian (Collocation(..., compiled=False) "
-                                  "says so explicitly)", RuntimeWarning, stacklevel=4)
-                    self.compiled = False
-                    return cache[False]
-                cache[True] = tuple(lib[fn.name()] for fn in cache[False])
+                from .export import compiled_or_symbolic
+                fns, self.compiled = compiled_or_symbolic(cache[False], f"armocp_{self.arm.config or 'custom'}_collocation",
+                                                          "collocation derivatives", COMPILE_OPT)
+                if self.compiled:
+                    cache[True] = fns
         return cache[self.compiled]
 
     def _row_scale(self):

@@ -64,6 +64,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 import weakref
 from pathlib import Path
 
@@ -597,6 +598,21 @@ def cached_library(functions, name: str, opt: str = CFLAGS[0]) -> dict[str, ca.F
     return _cached(sources, name, opt, [fn.name() for fn in functions])
 
 
+def compiled_or_symbolic(functions, name: str, what: str, opt: str = "-O1") -> tuple[tuple, bool]:
+    """``functions`` compiled by :func:`cached_library` (library ``name``), or -- when that is
+    impossible: no C compiler, an unwritable cache, a failed compilation -- the functions
+    themselves, run by CasADi's virtual machine, with a RuntimeWarning naming the reason
+    (``what``: what the functions are, for that message).  Returns (functions, compiled)."""
+    functions = tuple(functions)
+    try:
+        lib = cached_library(functions, name, opt)
+    except BuildError as exc:
+        warnings.warn(f"{what} not compiled ({exc}); they run in CasADi's virtual machine, several times "
+                      "slower (compiled=False chooses that explicitly)", RuntimeWarning, stacklevel=3)
+        return functions, False
+    return tuple(lib[fn.name()] for fn in functions), True
+
+
 def _cached(sources: dict, name: str, opt: str, exported) -> dict[str, ca.Function]:
     text = "\n".join(f"// {k}\n{v}" for k, v in sources.items())
     key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{opt}\n{text}".encode()).hexdigest()[:16]
@@ -604,6 +620,8 @@ def _cached(sources: dict, name: str, opt: str, exported) -> dict[str, ca.Functi
     lib = directory / f"{name}-{key}.so"
     if not lib.is_file():
         cc = find_compiler()
+        # a one-time wait of up to ~20 s: say what it is
+        print(f"armocp: compiling {name} (once per machine, cached in {directory})", file=sys.stderr, flush=True)
         try:
             directory.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=directory))

@@ -245,6 +245,24 @@ def test_simulate_compiled_equals_symbolic_and_is_cached(arm, exported, tmp_path
 
 
 # ----------------------------------------------------------------------------- refusals
+def test_compiled_or_symbolic_falls_back_with_a_warning(tmp_path, monkeypatch):
+    """Nothing cached and no compiler: the functions themselves (CasADi's virtual machine),
+    with a warning naming the reason; with a compiler: externals giving the same values."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    fn = ca.Function("armocp_test_square", [x], [ca.vertcat(x[0] ** 2, ca.sin(x[1]))])
+    monkeypatch.setenv("ARMOCP_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", "armocp-no-such-compiler")
+    with pytest.warns(RuntimeWarning, match=r"test functions not compiled.*armocp-no-such-compiler"):
+        fns, compiled = export.compiled_or_symbolic([fn], "armocp_test", "test functions")
+    assert not compiled and fns[0] is fn
+    monkeypatch.delenv("CC")
+    (ext,), compiled = export.compiled_or_symbolic([fn], "armocp_test", "test functions")
+    assert compiled and ext.name() == fn.name() and ext is not fn
+    assert float(ca.norm_inf(ext([3.0, 0.5]) - ca.DM([9.0, np.sin(0.5)]))) < 1e-15
+
+
 def test_refuses_without_a_c_compiler(arm, tmp_path, monkeypatch):
     monkeypatch.setenv("CC", "armocp-no-such-compiler")
     with pytest.raises(BuildError, match=r"armocp-no-such-compiler.*apt-get install gcc"):

@@ -181,6 +181,19 @@ def test_hand_target_and_cholesky_form_agree_with_joint_target(solved, arm):
     assert d.residual["hand_m"] < 1e-6 and d.eig[0] >= s.k_floor - 1e-6
 
 
+def test_compiled_derivatives_follow_casadis_own_evaluation(solved, arm):
+    """The posture NLP's derivative callbacks compiled to C (the default) are CasADi's own
+    Functions of the same problem: IPOPT takes the same path as with CasADi's virtual
+    machine evaluating them (the independent reference) -- same iterations, same optimum."""
+    q = solved["ladders"]["B"]["patterns"][0].q
+    fast, vm = ocp.PostureProblem(arm, "q"), ocp.PostureProblem(arm, "q", compiled=False)
+    assert fast.compiled and not vm.compiled
+    a, b = fast.solve(q, 3.0), vm.solve(q, 3.0)
+    assert a.success and b.success and a.iterations == b.iterations
+    np.testing.assert_allclose(a.alpha, b.alpha, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.lce, b.lce, rtol=0, atol=1e-12)
+
+
 def test_unreachable_hand_target_is_reported(arm):
     with pytest.raises(SolverError, match=r"IPOPT status .*hand position violated") as exc:
         ocp.solve_posture(arm, hand=(0.9, 0.0))
