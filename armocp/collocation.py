@@ -94,7 +94,7 @@ def _lagrange(nodes) -> list:
     return basis
 
 
-#: one collocation point's dynamics and derivatives by arm, SX or compiled (Collocation._point_functions)
+#: one collocation point's derivative Functions by arm, SX or compiled (Collocation._point_functions)
 _POINT_FUNCTIONS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 #: optimisation flag for the compiled point functions: -O1 compiles the Hessian in 8 s and
 #: runs it as fast as -O2 (14 s) or -O3 (21 s) (measured, gcc 12, va6)
@@ -336,7 +336,7 @@ class Collocation:
         state blocks come out in the order of the block-diagonal matrix, so a sparsity cast
         places them; the alpha columns are gathered interval by interval (a fixed nonzero
         permutation), and the d points' alpha-alpha blocks summed per interval (a product
-        with the constant matrix Up's pattern)."""
+        with Up^T, Up the constant interval-to-point matrix that repeats alpha_k)."""
         N, d, nx, nm = self.N, self.d, self.nx, self.nm
         n_pts = N * d
         jac_fn, hess_fn = self._point_functions()
@@ -384,7 +384,7 @@ class Collocation:
         (x, alpha) -> (d(-f/s)/dx, d(-f/s)/dalpha) and ``point_hessian`` (x, alpha, lam) ->
         (triu d2/dx2, d2/dx dalpha, triu d2/dalpha2) of lam . (-f/s), s the defect row scale.
         SX Functions (~0.8 s to build), or with ``compiled`` the same graphs as C
-        (:func:`armocp.export.cached_library`, ``cc -O1``: ~10 s once per machine; measured
+        (:func:`armocp.export.compiled_or_symbolic`, ``cc -O1``: ~10 s once per machine; measured
         per point, virtual machine vs C: Hessian 0.43 vs 0.09 ms, Jacobian 0.12 vs 0.05 ms).
         The constraints themselves stay in the virtual machine (f: 0.07 ms per point), where
         CasADi can differentiate them for its own bookkeeping.  Cached per arm."""
@@ -401,8 +401,8 @@ class Collocation:
                                 {"cse": True}))
             if self.compiled:
                 from .export import compiled_or_symbolic
-                fns, self.compiled = compiled_or_symbolic(cache[False], f"armocp_{self.arm.config or 'custom'}_collocation",
-                                                          "collocation derivatives", COMPILE_OPT)
+                name = f"armocp_{self.arm.config or 'custom'}_collocation"
+                fns, self.compiled = compiled_or_symbolic(cache[False], name, "collocation derivatives", COMPILE_OPT)
                 if self.compiled:
                     cache[True] = fns
         return cache[self.compiled]
@@ -733,7 +733,8 @@ def _staged(arm, N, T, coarse, objective, kw, solve_on, first_ipopt=None):
     ``solve_on(c)`` solves the problem on the Collocation ``c``; ``first_ipopt``: IPOPT
     options of the first solve only (the user's ``kw["ipopt"]`` override them)."""
     first, *finer = stage_meshes(coarse, N)
-    c = Collocation(arm, first, T, objective=objective, **dict(kw, ipopt=dict(first_ipopt or {}, **(kw.get("ipopt") or {}))))
+    ipopt = dict(first_ipopt or {}, **(kw.get("ipopt") or {}))
+    c = Collocation(arm, first, T, objective=objective, **dict(kw, ipopt=ipopt))
     sol = solve_on(c)
     for n in finer:
         c, sol = refine(sol, n, ipopt=kw.get("ipopt"))
@@ -757,7 +758,9 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
     guess, 68 (12x the time) from the constant one.  Solved on ``coarse`` intervals first
     (default 10; None or not below N: directly) and refined to N (:func:`refine`, at most
     :data:`REFINE_RATIO` times finer per stage): 17 + 13
-    iterations, 3.2 s, instead of 19 and 5.6 s, to the same optimum.  ``kw``: degree, scheme, ipopt, compiled of :class:`Collocation` (on every mesh).
+    iterations, 2.1 s with compiled derivatives (3.2 s in the virtual machine), instead of
+    19 and 5.6 s (virtual machine), to the same optimum.  ``kw``: degree, scheme, ipopt,
+    compiled of :class:`Collocation` (on every mesh).
     Returns (Collocation, OCPSolution)."""
     if guess not in ("simulated", "constant"):
         raise ParameterError(f"guess {guess!r}; expected 'simulated' or 'constant'")

@@ -272,12 +272,14 @@ class PostureProblem:
         so that the arithmetic is the same -- compiled to C once per machine
         (:func:`armocp.export.compiled_or_symbolic`): options for ``nlpsol``, or none (CasADi's
         own, with a warning) when there is no compiler.  Measured on the 18-pattern ladder: the
-        same 3976 iterations in 1.3 s instead of 1.65 s (function evaluations were ~45 % of
-        IPOPT's time in the virtual machine)."""
+        same 3976 iterations in 1.06 s instead of 1.65 s (function evaluations were ~45 % of
+        IPOPT's time in the virtual machine).  Functions built anew from the same expressions
+        differ from CasADi's in rounding, enough to take IPOPT elsewhere (4919 iterations on
+        the ladder): hence CasADi's own."""
         from .export import compiled_or_symbolic
 
         names = ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
-        kind = f"{self.target}_capacity" if self.maximise else self.target
+        kind = f"{self.target}_{self.stability}" + ("_capacity" if self.maximise else "")
         fns, self.compiled = compiled_or_symbolic([self.solver.get_function(n) for n in names],
                                                   f"armocp_{self.arm.config or 'custom'}_posture_{kind}",
                                                   "posture-problem derivatives")
