@@ -62,8 +62,8 @@ solved on a coarse mesh (10 intervals) first and refined from the coarse plan re
 on the fine mesh, a warm start (:func:`refine`): the slow search -- about 100 of the
 iterations, for the burst-coast-brake pattern of the least-effort reach -- runs at ~20 ms
 per iteration instead of ~0.17 s at 50 intervals.  The reach's first solve uses IPOPT's
-monotone barrier update (:data:`REACH_FIRST_IPOPT`), the hold and the refinements the
-adaptive one (:data:`IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`).  A solve that
+monotone barrier update and keeps the guess in place (:data:`REACH_FIRST_IPOPT`), the hold
+and the refinements the adaptive update (:data:`IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`).  A solve that
 does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
 largest violated constraint group; the flagged solution is ``error.result``.  Measured
 iterations and times: ``benchmarks/bench_ocp.py`` and the issue-7 notes.
@@ -113,14 +113,18 @@ IPOPT_DEFAULTS = {"tol": 1e-8, "constr_viol_tol": 1e-9, "max_iter": 1000, "print
                   "mu_strategy": "adaptive"}
 #: IPOPT options of the first (coarse or direct) solve of :func:`reach_problem`: the
 #: monotone (Fiacco-McCormick) barrier update, IPOPT's own default, instead of the adaptive
-#: one -- the reach starts far from its optimum (the guess's effort is ~10x the optimal one).
-#: Measured on 10 intervals, degree 2, then refined to 50 (adaptive), iterations monotone
-#: against adaptive first stage: A -> B 102 + 37 against 122-152 + 38; B -> A 121 + 29
-#: against 79 + 74 (and a 3 % higher optimum); the large reach A -> C solved in 166 + 59
-#: against 403 + 66 with the derivatives in the virtual machine, but neither within 150 s
-#: with the compiled ones (rounding-level differences, another path).  The hold starts
+#: one -- the reach starts far from its optimum (the guess's effort is ~10x the optimal one)
+#: -- and the guess kept where it is (bound push 1e-8 instead of 1e-2: the simulated guess
+#: satisfies the dynamics, and pushing its zero drives to 0.01 breaks that).  Measured on
+#: 10 intervals, degree 2, compiled derivatives, then refined to 50 (adaptive), iterations
+#: (A, B, C the module's test postures): adaptive first stage A -> B 122-152 + 38, B -> A
+#: 79 + 74; monotone A -> B 102 + 37, B -> A 121 + 29, B -> C 120 + 97, C -> B 101 + 69,
+#: A -> C and C -> A not solved in 150 s; monotone with the small push (these options):
+#: A -> B 102 + 37, B -> A 116 + 29, A -> C 171 + 77, B -> C 144 + 103, C -> B 123 + 51,
+#: C -> A not solved.  (mu_init 1e-3 solved all six, C -> A in 148 + 62, but found a higher
+#: coarse optimum for A -> B that took 85 + 87 iterations, 3x the time.)  The hold starts
 #: near its optimum and keeps the adaptive update (17 + 13 iterations against 37 + 49).
-REACH_FIRST_IPOPT = {"mu_strategy": "monotone"}
+REACH_FIRST_IPOPT = {"mu_strategy": "monotone", "bound_push": 1e-8, "bound_frac": 1e-8}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter).
 #: Measured on the least-effort reach refined from one 10-interval plan to 50: re-simulated guess
@@ -790,7 +794,8 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
     Solved first on ``coarse`` intervals (default 10; None or not below N: directly) and
     then refined to N (:func:`refine`, at most :data:`REFINE_RATIO` times finer per stage,
     e.g. 10 -> 50 -> 100): the search for the burst-coast-brake pattern runs on
-    the small NLP, with IPOPT's monotone barrier update (:data:`REACH_FIRST_IPOPT`; options
+    the small NLP, with IPOPT's monotone barrier update and the guess kept in place
+    (:data:`REACH_FIRST_IPOPT`; options
     in ``kw["ipopt"]`` override it, and the refinements' :data:`REFINE_IPOPT`).  Measured
     at 50 intervals, degree 2, compiled derivatives: 102 + 37 iterations, 2.1 + 6.5 s;
     session-3 code solving the 50 intervals directly from the guess: 201 iterations, 85 s
