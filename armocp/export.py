@@ -7,7 +7,7 @@
     armocp_<c>_model.h            sizes, the names and units of states, inputs, outputs and residual rows
                                   in their order, index macros and the step size
     armocp_<c>_example.h          a settled initial state and constant inputs for the C example
-    libarmocp_<c>.so              the compiled library (cc -O2 -fPIC, linked -shared)
+    libarmocp_<c>.so              the compiled library (cc -O2 -ffp-contract=off -fPIC, -shared)
     armocp_<c>.json               manifest: function names, sizes, versions, compile commands and time
 
 Units: SI throughout (angles rad, lengths m, forces N, time s), fascicle-internal states as in
@@ -83,6 +83,10 @@ FUNCTIONS = ("f", "h", "dfdx", "dfdu", "equilibrium", "step", "steps", "ode")
 #: the example run of the standalone C program (angles: middle of the joint ranges)
 EXAMPLE = {"alpha": 0.1, "gamma_stat": 0.3, "gamma_dyn": 0.3, "t_end": 1.0}
 CFLAGS = ("-O2", "-fPIC", "-shared")
+#: no fused multiply-add contraction (GCC contracts by default where the target has FMA, e.g.
+#: aarch64): compiled code then rounds like CasADi's virtual machine, and IPOPT, whose path
+#: through these non-convex problems turns on rounding, takes the same one either way
+FP_FLAGS = ("-ffp-contract=off",)
 INSTALL_HINT = "install one, e.g. `apt-get install gcc` (Debian/Ubuntu), or set CC to a C compiler"
 
 
@@ -297,19 +301,19 @@ def find_compiler() -> str:
 
 
 def _compile(cc: str, sources, library: Path, opt: str = CFLAGS[0]) -> tuple[list[list[str]], float]:
-    """Compile C ``sources`` into the shared ``library`` (``cc -O2 -fPIC``, or the optimisation
-    flag ``opt``): one command for one source; several are compiled concurrently to objects
-    and linked (the step and the rest of the model are two large files: this halves the wall
-    time on two cores)."""
+    """Compile C ``sources`` into the shared ``library`` (``cc -O2 -ffp-contract=off -fPIC``,
+    or the optimisation flag ``opt``): one command for one source; several are compiled
+    concurrently to objects and linked (the step and the rest of the model are two large
+    files: this halves the wall time on two cores)."""
     sources = [Path(s) for s in ([sources] if isinstance(sources, (str, Path)) else sources)]
-    flags = (opt, *CFLAGS[1:])
+    flags = (opt, *FP_FLAGS, CFLAGS[1])          # compile flags; CFLAGS[2] (-shared) links
     if len(sources) == 1:
-        cmds = [[cc, *flags, str(sources[0]), "-o", str(library), "-lm"]]
+        cmds = [[cc, *flags, CFLAGS[2], str(sources[0]), "-o", str(library), "-lm"]]
         link = None
     else:
         objs = [library.with_name(src.stem + ".o") for src in sources]
-        cmds = [[cc, *flags[:2], "-c", str(src), "-o", str(obj)] for src, obj in zip(sources, objs)]
-        link = [cc, flags[2], *flags[:2], *map(str, objs), "-o", str(library), "-lm"]
+        cmds = [[cc, *flags, "-c", str(src), "-o", str(obj)] for src, obj in zip(sources, objs)]
+        link = [cc, CFLAGS[2], *flags, *map(str, objs), "-o", str(library), "-lm"]
     t0 = time.perf_counter()
     procs = []
     try:
@@ -583,8 +587,9 @@ def cached_library(functions, name: str, opt: str = CFLAGS[0]) -> dict[str, ca.F
     """The CasADi ``functions`` compiled to C, as ``casadi.external`` Functions keyed by name.
 
     Compiled once per machine: the shared library is cached in :func:`cache_dir` as
-    ``<name>-<key>.so``, the key a hash of the armocp and CasADi versions, ``opt`` (the
-    compiler's optimisation flag) and the generated C, so any change of the expression graphs
+    ``<name>-<key>.so``, the key a hash of the armocp and CasADi versions, the compiler
+    flags (``opt``, the optimisation flag, and :data:`FP_FLAGS`) and the generated C, so any
+    change of the expression graphs
     builds a new one.  Each function is a C file of its own (compiled concurrently), built in a
     temporary directory and renamed into place (atomic: concurrent builders produce the
     same file).  Raises :class:`~armocp.errors.BuildError` without a C compiler, with an
@@ -615,7 +620,8 @@ def compiled_or_symbolic(functions, name: str, what: str, opt: str = "-O1") -> t
 
 def _cached(sources: dict, name: str, opt: str, exported) -> dict[str, ca.Function]:
     text = "\n".join(f"// {k}\n{v}" for k, v in sources.items())
-    key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{opt}\n{text}".encode()).hexdigest()[:16]
+    flags = " ".join((opt, *FP_FLAGS))
+    key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{flags}\n{text}".encode()).hexdigest()[:16]
     directory = cache_dir()
     lib = directory / f"{name}-{key}.so"
     if not lib.is_file():
