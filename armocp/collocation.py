@@ -63,8 +63,8 @@ on the fine mesh, a warm start (:func:`refine`): the slow search -- about 100 of
 iterations, for the burst-coast-brake pattern of the least-effort reach -- runs at ~20 ms
 per iteration instead of ~0.17 s at 50 intervals.  The reach's first solve uses IPOPT's
 monotone barrier update and keeps the guess in place (:data:`REACH_FIRST_IPOPT`), the hold
-and the refinements the adaptive update (:data:`IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`).  A solve that
-does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
+and the refinements the adaptive update (:data:`IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`).
+A solve that does not succeed raises :class:`~armocp.errors.SolverError` naming IPOPT's status and the
 largest violated constraint group; the flagged solution is ``error.result``.  Measured
 iterations and times: ``benchmarks/bench_ocp.py`` and the issue-7 notes.
 """
@@ -82,25 +82,13 @@ import numpy as np
 from .errors import ParameterError, SolverError
 from .ocp import LCE_BOUNDS, PostureSolution
 
-def _lagrange(nodes) -> list:
-    """The Lagrange basis polynomials (numpy.poly1d) of ``nodes`` on [0, 1]."""
-    basis = []
-    for r, tr in enumerate(nodes):
-        p = np.poly1d([1.0])
-        for s, ts in enumerate(nodes):
-            if s != r:
-                p *= np.poly1d([1.0, -ts]) / (tr - ts)
-        basis.append(p)
-    return basis
-
+__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "stage_meshes", "SHARPNESS"]
 
 #: one collocation point's derivative Functions by arm, SX or compiled (Collocation._point_functions)
 _POINT_FUNCTIONS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 #: optimisation flag for the compiled point functions: -O1 compiles the Hessian in 8 s and
 #: runs it as fast as -O2 (14 s) or -O3 (21 s) (measured, gcc 12, va6)
 COMPILE_OPT = "-O1"
-
-__all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "stage_meshes", "SHARPNESS"]
 
 #: sharpness of the smoothed switches the collocation problems are posed with (see above)
 SHARPNESS = 20.0
@@ -137,6 +125,18 @@ REFINE_IPOPT = {
     "interpolated": {"warm_start_init_point": "yes", "mu_init": 1e-2, "warm_start_bound_push": 1e-2,
                      "warm_start_mult_bound_push": 1e-2},
 }
+
+
+def _lagrange(nodes) -> list:
+    """The Lagrange basis polynomials (numpy.poly1d) of ``nodes`` on [0, 1]."""
+    basis = []
+    for r, tr in enumerate(nodes):
+        p = np.poly1d([1.0])
+        for s, ts in enumerate(nodes):
+            if s != r:
+                p *= np.poly1d([1.0, -ts]) / (tr - ts)
+        basis.append(p)
+    return basis
 
 
 @dataclass
@@ -522,8 +522,12 @@ class Collocation:
         k = np.minimum((mid / old.h).astype(int), old.N - 1)   # the old interval holding each midpoint
         return self.pack(X, Z, sol.alpha[k].T)
 
+    def _same_problem(self, sol) -> bool:
+        # a plan of this arm over the same duration (another mesh, possibly another degree)
+        return isinstance(sol, OCPSolution) and sol.colloc.arm is self.arm and abs(sol.colloc.T - self.T) <= 1e-12
+
     def _check_same(self, sol):
-        if not isinstance(sol, OCPSolution) or sol.colloc.arm is not self.arm or abs(sol.colloc.T - self.T) > 1e-12:
+        if not self._same_problem(sol):
             raise ParameterError("a guess from another mesh needs a solution of the same arm and duration T")
         return sol.colloc
 
@@ -564,15 +568,14 @@ class Collocation:
         the drive): each is divided by its old h * b_j, interpolated in time as a costate
         and multiplied by the new h * b_j.  Continuity multipliers (Legendre) are costates
         at the mesh points; the final-condition rows and the initial state carry over."""
-        old = sol.colloc
-        if old.arm is not self.arm or abs(old.T - self.T) > 1e-12 or (old.d, old.scheme) != (self.d, self.scheme):
+        if not self._same_problem(sol) or (sol.colloc.d, sol.colloc.scheme) != (self.d, self.scheme):
             raise ParameterError("multipliers_from needs a solution of the same arm, T, degree and scheme")
+        old = sol.colloc
         if sol.lam_g is None or sol.lam_x is None:
             raise ParameterError("the solution carries no multipliers")
         nx, nm = self.nx, self.nm
-        _, tz_old = old.times()
-        _, tz = self.times()
-        tm_old, tm = old.times()[0], self.times()[0]
+        tm_old, tz_old = old.times()
+        tm, tz = self.times()
         mid_old, mid = (np.arange(old.N) + 0.5) * old.h, (np.arange(self.N) + 0.5) * self.h
         w_old, w_new = np.tile(old._weights(), old.N) * old.h, np.tile(self._weights(), self.N) * self.h
 
