@@ -94,7 +94,7 @@ def thread_cpu() -> dict:
     return {names.get(th.id, f"thread {th.id}"): th.user_time + th.system_time for th in psutil.Process().threads()}
 
 
-def run_one(t_end, n_cases, worker_counts, tmp):
+def run_one(t_end, n_cases, worker_counts, tmp, repeat=1):
     import armocp
     from armocp.sweep import connect, plan
     from armocp.sweep.worker import execute
@@ -109,57 +109,80 @@ def run_one(t_end, n_cases, worker_counts, tmp):
     warm = warm_up(p.runner, described[0])
     print(f"    warm-up of a process (arm built, first case run: imports, static muscle functions): "
           f"{time.perf_counter() - t0:.1f} s, its case {warm:.2f} s CPU")
-    t0 = time.perf_counter()
-    loop = [execute(p.runner, c) for c in described]
-    t_loop = time.perf_counter() - t0
-    assert all(r["record"]["status"] == "ok" for r in loop)
-    cpu_loop = sum(r["record"]["cpu_s"] for r in loop)
-    print(f"loop            {t_loop:8.2f} s   {1000 * t_loop / n:7.1f} ms/case   CPU of a case {cpu_loop * per:.1f} ms"
-          f"   ({load()})")
-    times, cases_phase, verdict = {}, {}, []
-    for workers in worker_counts:
+    t_loops, verdict = [], []
+    times, cases_phase, efficiency = ({w: [] for w in worker_counts} for _ in range(3))
+    for rnd in range(repeat):
+        if repeat > 1:
+            print(f"-- round {rnd + 1} of {repeat}")
         t0 = time.perf_counter()
-        client, cluster = connect(workers=workers)
-        client.run(warm_up, p.runner, described[0])  # every worker, before the clock starts
-        start_s = time.perf_counter() - t0
-        workers_cpu = sum(client.run(process_cpu).values())
-        threads0 = thread_cpu()
-        t0, cpu0 = time.perf_counter(), time.process_time()
-        info = armocp.sweep(path, tmp / f"out-{t_end}-{workers}", client=client, progress=False)
-        times[workers] = time.perf_counter() - t0
-        here_cpu = time.process_time() - cpu0
-        threads1 = thread_cpu()
-        workers_cpu = sum(client.run(process_cpu).values()) - workers_cpu
-        client.close()
-        cluster.close()
-        assert info["done"] == n, info
-        summary = pd.read_parquet(tmp / f"out-{t_end}-{workers}" / "summary.parquet")
-        cpu = float(summary["cpu_s"].sum())
-        ph, pc = info["times_s"], info["cpu_s"]
-        cases_phase[workers] = ph["cases"]
-        fixed = ph["plan"] + ph["results"]
-        over = times[workers] - t_loop
-        print(f"Dask {workers} worker{'s' if workers > 1 else ' '}  {times[workers]:8.2f} s   "
-              f"{1000 * times[workers] / n:7.1f} ms/case   overhead {over * per:+6.1f} ms/case "
-              f"({100 * over / t_loop:+5.1f} %)   [cluster start + warm-up {start_s:.1f} s]   ({load()})")
-        print(f"    of which per case (cases phase {ph['cases']:.2f} s against the loop): "
-              f"{(ph['cases'] - t_loop) * per:+.2f} ms/case ({100 * (ph['cases'] / t_loop - 1):+.1f} %); fixed: plan "
-              f"{ph['plan']:.3f} s + summary and combined trajectories {ph['results']:.3f} s = {fixed:.2f} s "
-              f"({100 * fixed / t_loop:.1f} % of this loop)")
-        main = threads1.get("MainThread", 0.0) - threads0.get("MainThread", 0.0)
-        loop_thread = sum(v - threads0.get(k, 0.0) for k, v in threads1.items() if k.startswith("IO loop"))
-        others = here_cpu - main - loop_thread
-        k = here_cpu * per
-        w = (workers_cpu - cpu) * per
-        c = cpu * per
-        print(f"    CPU per case: workers {workers_cpu * per:.2f} ms = the cases {c:.2f} (loop {cpu_loop * per:.2f}) + "
-              f"Dask's worker side {w:.2f}; this process {k:.2f} ms = the sweep's thread {main * per:.2f} "
-              f"(plan {pc['plan'] * per:.2f}, cases {pc['cases'] * per:.2f}, results {pc['results'] * per:.2f}) + "
-              f"Dask's event loop (scheduler, client, nannies) {loop_thread * per:.2f} + other threads "
-              f"{others * per:.2f}; {summary['task'].nunique()} tasks")
-        if workers > 1:
-            print(f"    the cores allow at most {workers * (c + w) / (c + w + k):.2f}x against 1 worker "
-                  f"({workers} (c + w) / (c + w + k), c + w = {c + w:.2f}, k = {k:.2f} ms per case)")
+        loop = [execute(p.runner, c) for c in described]
+        t_loop = time.perf_counter() - t0
+        assert all(r["record"]["status"] == "ok" for r in loop)
+        cpu_loop = sum(r["record"]["cpu_s"] for r in loop)
+        print(f"loop            {t_loop:8.2f} s   {1000 * t_loop / n:7.1f} ms/case   CPU of a case {cpu_loop * per:.1f} ms"
+              f"   ({load()})")
+        t_loops.append(t_loop)
+        for workers in worker_counts:
+            t0 = time.perf_counter()
+            client, cluster = connect(workers=workers)
+            client.run(warm_up, p.runner, described[0])  # every worker, before the clock starts
+            start_s = time.perf_counter() - t0
+            workers_cpu = sum(client.run(process_cpu).values())
+            threads0 = thread_cpu()
+            t0, cpu0 = time.perf_counter(), time.process_time()
+            out = tmp / f"out-{t_end}-{workers}-{rnd}"
+            info = armocp.sweep(path, out, client=client, progress=False)
+            t_sweep = time.perf_counter() - t0
+            here_cpu = time.process_time() - cpu0
+            threads1 = thread_cpu()
+            workers_cpu = sum(client.run(process_cpu).values()) - workers_cpu
+            client.close()
+            cluster.close()
+            assert info["done"] == n, info
+            summary = pd.read_parquet(out / "summary.parquet")
+            cpu = float(summary["cpu_s"].sum())
+            ph, pc = info["times_s"], info["cpu_s"]
+            cases_phase[workers].append(ph["cases"])
+            fixed = ph["plan"] + ph["results"]
+            times[workers].append(t_sweep)
+            over = t_sweep - t_loop
+            print(f"Dask {workers} worker{'s' if workers > 1 else ' '}  {t_sweep:8.2f} s   "
+                  f"{1000 * t_sweep / n:7.1f} ms/case   overhead {over * per:+6.1f} ms/case "
+                  f"({100 * over / t_loop:+5.1f} %)   [cluster start + warm-up {start_s:.1f} s]   ({load()})")
+            print(f"    of which per case (cases phase {ph['cases']:.2f} s against the loop): "
+                  f"{(ph['cases'] - t_loop) * per:+.2f} ms/case ({100 * (ph['cases'] / t_loop - 1):+.1f} %); fixed: plan "
+                  f"{ph['plan']:.3f} s + summary and combined trajectories {ph['results']:.3f} s = {fixed:.2f} s "
+                  f"({100 * fixed / t_loop:.1f} % of this loop)")
+            main = threads1.get("MainThread", 0.0) - threads0.get("MainThread", 0.0)
+            loop_thread = sum(v - threads0.get(k, 0.0) for k, v in threads1.items() if k.startswith("IO loop"))
+            others = here_cpu - main - loop_thread
+            k = here_cpu * per
+            w = (workers_cpu - cpu) * per
+            c = cpu * per
+            print(f"    CPU per case: workers {workers_cpu * per:.2f} ms = the cases {c:.2f} (loop {cpu_loop * per:.2f}) + "
+                  f"Dask's worker side {w:.2f}; this process {k:.2f} ms = the sweep's thread {main * per:.2f} "
+                  f"(plan {pc['plan'] * per:.2f}, cases {pc['cases'] * per:.2f}, results {pc['results'] * per:.2f}) + "
+                  f"Dask's event loop (scheduler, client, nannies) {loop_thread * per:.2f} + other threads "
+                  f"{others * per:.2f}; {summary['task'].nunique()} tasks")
+            # the same cases cost up to ~25 % more or less CPU in one process than in another
+            # (measured: 11.5-18.8 ms for the same 200 cases); measured against the cases' own CPU
+            # time in the same run, the engine's share does not depend on which process was fast
+            eff = cpu / (workers * ph["cases"])
+            efficiency[workers].append(eff)
+            print(f"    against the cases' own CPU in these workers: cases phase {ph['cases']:.2f} s for "
+                  f"{cpu:.2f} s of cases on {workers} worker{'s' if workers > 1 else ''}: efficiency {100 * eff:.1f} %"
+                  + (f" (overhead per case {100 * (1 / eff - 1):+.1f} %)" if workers == 1 else
+                     f" ({workers * eff:.2f}x a worker running the cases back to back)"))
+            if workers > 1:
+                print(f"    the cores allow at most {workers * (c + w) / (c + w + k):.2f}x against 1 worker "
+                      f"({workers} (c + w) / (c + w + k), c + w = {c + w:.2f}, k = {k:.2f} ms per case)")
+    med = float(np.median(t_loops))
+    times = {w: float(np.median(v)) for w, v in times.items()}
+    cases_phase = {w: float(np.median(v)) for w, v in cases_phase.items()}
+    if repeat > 1:
+        print(f"  medians of {repeat} rounds: loop {med:.2f} s, "
+              + ", ".join(f"{w} worker{'s' if w > 1 else ''} {t:.2f} s" for w, t in times.items()))
+    t_loop = med
     if 1 in times:
         rel = times[1] / t_loop - 1
         verdict.append(f"overhead at 1 worker {100 * rel:+.1f} % (per case {100 * (cases_phase[1] / t_loop - 1):+.1f} %): "
@@ -171,6 +194,10 @@ def run_one(t_end, n_cases, worker_counts, tmp):
                            f"{cases_phase[1] / cases_phase[workers]:.2f}x), efficiency {100 * sp / workers:.0f} %, "
                            f"against the loop {t_loop / times[workers]:.2f}x"
                            + (f": target >= 1.8x {'holds' if sp >= 1.8 else 'missed'}" if workers == 2 else ""))
+    effs = {w: float(np.median(v)) for w, v in efficiency.items()}
+    if 1 in effs:
+        verdict.append(f"against the cases' own CPU (median): overhead per case at 1 worker {100 * (1 / effs[1] - 1):+.1f} %"
+                       + "".join(f", {w} workers {w * e:.2f}x" for w, e in effs.items() if w > 1))
     for line in verdict:
         print("  " + line)
 
@@ -181,10 +208,13 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, nargs="+", default=[0.1],
                     help="simulated time per case (s); several values: one run each")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="rounds of loop, 1 worker and N workers, interleaved; the verdicts use their medians "
+                         "(a case's CPU time varies by up to ~20 %% between runs of a few seconds)")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="armocp-bench-sweep-"))
     for t_end in args.t_end:
-        run_one(t_end, args.cases, sorted({1, args.workers}), tmp)
+        run_one(t_end, args.cases, sorted({1, args.workers}), tmp, args.repeat)
     print("\ntargets: overhead <= 5 % per case at 1 worker; >= 1.8x at 2 workers on 2 cores "
           "(wall times: meaningful on an idle machine only; the CPU lines hold at any load)")
 
