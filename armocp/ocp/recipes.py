@@ -44,7 +44,7 @@ from .transcription import IPOPT_DEFAULTS
 
 __all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "refine_mesh", "stage_meshes",
            "SHARPNESS", "MESH_TOL", "MESH_MAX_SPLITS", "MESH_PARTS", "MESH_PASS_FROM", "MESH_HAND_TOL",
-           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "REFINE_MUMPS", "REFINE_RATIO", "STATE_BOUNDS", "IPOPT_DEFAULTS",
+           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "REFINE_RATIO", "STATE_BOUNDS", "IPOPT_DEFAULTS",
            "solve_staged"]
 
 #: sharpness of the smoothed switches the collocation problems are posed with (see above)
@@ -56,23 +56,15 @@ SHARPNESS = 20.0
 #: their bound breaks that).  The hold starts near its optimum and keeps the adaptive update,
 #: which is faster there.  Measurements: docs/performance.md.
 REACH_FIRST_IPOPT = {"mu_strategy": "monotone", "bound_push": 1e-8, "bound_frac": 1e-8}
-#: MUMPS options of the fine meshes' solves: no maximum-weight matching and scaling in the
-#: analysis (``mumps_permuting_scaling`` 0; IPOPT's automatic choice applies it and orders
-#: the matched pairs, AMF) but a row/column scaling computed at every factorisation
-#: (``mumps_scaling`` 8), with METIS ordering the KKT graph itself: on the reaches' KKT
-#: systems at 50 intervals (21 304 rows) this takes 35-45 % fewer operations per
-#: factorisation and fewer iterative-refinement solves, to the same steps (measurements:
-#: docs/performance.md)
-REFINE_MUMPS = {"mumps_permuting_scaling": 0, "mumps_scaling": 8}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter);
 #: the values are those that took the fewest iterations for each kind of guess
-#: (measurements: docs/performance.md); and :data:`REFINE_MUMPS`.
+#: (measurements: docs/performance.md).
 REFINE_IPOPT = {
     "resimulated": {"warm_start_init_point": "yes", "mu_init": 1e-3, "warm_start_bound_push": 1e-3,
-                    "warm_start_mult_bound_push": 1e-3, **REFINE_MUMPS},
+                    "warm_start_mult_bound_push": 1e-3},
     "interpolated": {"warm_start_init_point": "yes", "mu_init": 1e-2, "warm_start_bound_push": 1e-2,
-                     "warm_start_mult_bound_push": 1e-2, **REFINE_MUMPS},
+                     "warm_start_mult_bound_push": 1e-2},
 }
 
 
