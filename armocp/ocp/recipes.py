@@ -44,7 +44,7 @@ from .transcription import IPOPT_DEFAULTS
 
 __all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "refine_mesh", "stage_meshes",
            "SHARPNESS", "MESH_TOL", "MESH_MAX_SPLITS", "MESH_PARTS", "MESH_PASS_FROM", "MESH_HAND_TOL",
-           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "REFINE_RATIO", "STATE_BOUNDS", "IPOPT_DEFAULTS",
+           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "REFINE_MUMPS", "REFINE_RATIO", "STATE_BOUNDS", "IPOPT_DEFAULTS",
            "solve_staged"]
 
 #: sharpness of the smoothed switches the collocation problems are posed with (see above)
@@ -56,15 +56,24 @@ SHARPNESS = 20.0
 #: their bound breaks that).  The hold starts near its optimum and keeps the adaptive update,
 #: which is faster there.  Measurements: docs/performance.md.
 REACH_FIRST_IPOPT = {"mu_strategy": "monotone", "bound_push": 1e-8, "bound_frac": 1e-8}
+#: MUMPS's workspace on the fine meshes: 20 % above its estimate (``mumps_mem_percent``;
+#: IPOPT's default, 1000 %, makes it 11 times the estimate, 230 MB at 50 intervals): a block
+#: above glibc's largest mmap threshold (32 MB) is mapped afresh at every factorisation and
+#: its pages zeroed again by the kernel, a third of a million page faults and about a tenth
+#: of the CPU time of a refinement to 50 intervals.  A workspace found too small is enlarged
+#: by IPOPT and the factorisation redone.  (Not on the first, coarse solve: with two BLAS
+#: threads the changed memory layout changes its rounding, and its path is sensitive to
+#: that; measurements: docs/performance.md.)
+REFINE_MUMPS = {"mumps_mem_percent": 20}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter);
 #: the values are those that took the fewest iterations for each kind of guess
-#: (measurements: docs/performance.md).
+#: (measurements: docs/performance.md); and :data:`REFINE_MUMPS`.
 REFINE_IPOPT = {
     "resimulated": {"warm_start_init_point": "yes", "mu_init": 1e-3, "warm_start_bound_push": 1e-3,
-                    "warm_start_mult_bound_push": 1e-3},
+                    "warm_start_mult_bound_push": 1e-3, **REFINE_MUMPS},
     "interpolated": {"warm_start_init_point": "yes", "mu_init": 1e-2, "warm_start_bound_push": 1e-2,
-                     "warm_start_mult_bound_push": 1e-2},
+                     "warm_start_mult_bound_push": 1e-2, **REFINE_MUMPS},
 }
 
 
