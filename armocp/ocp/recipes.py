@@ -44,8 +44,8 @@ from .transcription import IPOPT_DEFAULTS
 
 __all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "refine_mesh", "stage_meshes",
            "SHARPNESS", "MESH_TOL", "MESH_MAX_SPLITS", "MESH_PARTS", "MESH_PASS_FROM", "MESH_HAND_TOL",
-           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "REFINE_MUMPS", "REFINE_RATIO", "STATE_BOUNDS", "IPOPT_DEFAULTS",
-           "solve_staged"]
+           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "REFINE_MUMPS", "REFINE_RATIO", "STATE_BOUNDS",
+           "IPOPT_DEFAULTS", "solve_staged"]
 
 #: sharpness of the smoothed switches the collocation problems are posed with (see above)
 SHARPNESS = 20.0
