@@ -1,6 +1,6 @@
 """Sweep engine overhead and scaling: the same short simulations as a plain loop and on Dask.
 
-    python benchmarks/bench_sweep.py [--cases 200] [--t-end 0.1 [0.5 ...]] [--workers N]
+    python benchmarks/bench_sweep.py [--cases 200] [--t-end 0.1 [0.5 ...]] [--workers N] [--repeat 3]
 
 The cases are a grid over the Fig. 7 set-up (problems/fig7.toml): ``--cases`` values of
 gamma and alpha scale, each a ``--t-end`` s simulation (the default integrator) with five
@@ -29,6 +29,12 @@ sweep's own thread: submitting, receiving, writing; Dask's event loop: scheduler
 nannies), and from them the speed-up the cores allow: with c + w ms of CPU per case in the
 workers and k in this process, N workers on N cores reach at most N (c + w) / (c + w + k)
 against 1 worker (which has this process on another core).
+
+The same cases can cost tens of per cent more CPU in one process than in another, and from
+one run of a few seconds to the next: ``--repeat`` rounds (default 3) of the loop, 1 worker
+and N workers run interleaved and the verdicts use their medians; each Dask run is also
+measured against the cases' own CPU time in its workers (the cases phase against the summed
+CPU of the cases it ran), which does not depend on which process happened to be fast.
 """
 
 from __future__ import annotations
@@ -164,9 +170,9 @@ def run_one(t_end, n_cases, worker_counts, tmp, repeat=1):
                   f"(plan {pc['plan'] * per:.2f}, cases {pc['cases'] * per:.2f}, results {pc['results'] * per:.2f}) + "
                   f"Dask's event loop (scheduler, client, nannies) {loop_thread * per:.2f} + other threads "
                   f"{others * per:.2f}; {summary['task'].nunique()} tasks")
-            # the same cases cost up to ~25 % more or less CPU in one process than in another
-            # (measured: 11.5-18.8 ms for the same 200 cases); measured against the cases' own CPU
-            # time in the same run, the engine's share does not depend on which process was fast
+            # the same cases can cost tens of per cent more CPU in one process than in another
+            # (docs/performance.md); against the cases' own CPU time in the same workers, the
+            # engine's share does not depend on which process happened to be fast
             eff = cpu / (workers * ph["cases"])
             efficiency[workers].append(eff)
             print(f"    against the cases' own CPU in these workers: cases phase {ph['cases']:.2f} s for "
@@ -210,7 +216,7 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--repeat", type=int, default=3,
                     help="rounds of loop, 1 worker and N workers, interleaved; the verdicts use their medians "
-                         "(a case's CPU time varies by up to ~20 %% between runs of a few seconds)")
+                         "(a case's CPU time varies between processes and between runs of a few seconds)")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="armocp-bench-sweep-"))
     for t_end in args.t_end:
