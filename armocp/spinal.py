@@ -163,7 +163,8 @@ def loop_delays(muscles, data=None) -> dict:
 
 class DelayLine:
     """A delay of ``delay`` s as a strictly proper Padé approximant P(s d)/Q(s d) of order
-    (n - 1, n) in controllable canonical form, time-scaled so that its states are O(signal).
+    (n - 1, n) in controllable canonical form, in the scaled time s d (at rest its first state
+    is the signal / a0, a0 = Q(0) / q_n: 840 for order 4, and the others are zero).
 
     Strictly proper (no feed-through): the approximated signal starts from zero change, as
     a delayed one does; a full (n, n) Padé would pass (-1)^n of a step at once.  The order
