@@ -57,13 +57,12 @@ SHARPNESS = 20.0
 #: which is faster there.  Measurements: docs/performance.md.
 REACH_FIRST_IPOPT = {"mu_strategy": "monotone", "bound_push": 1e-8, "bound_frac": 1e-8}
 #: MUMPS's workspace on the fine meshes: 20 % above its estimate (``mumps_mem_percent``;
-#: IPOPT's default, 1000 %, makes it 11 times the estimate, 230 MB at 50 intervals): a block
-#: above glibc's largest mmap threshold (32 MB) is mapped afresh at every factorisation and
-#: its pages zeroed again by the kernel, a third of a million page faults and about a tenth
-#: of the CPU time of a refinement to 50 intervals.  A workspace found too small is enlarged
-#: by IPOPT and the factorisation redone.  (Not on the first, coarse solve: with two BLAS
-#: threads the changed memory layout changes its rounding, and its path is sensitive to
-#: that; measurements: docs/performance.md.)
+#: IPOPT's default, 1000 %, makes it 11 times the estimate): a block above glibc's largest
+#: mmap threshold (32 MB) is mapped afresh at every factorisation and its pages are zeroed
+#: again by the kernel, at every one of a refinement's factorisations.  A workspace found too
+#: small is enlarged by IPOPT and the factorisation redone.  (Not on the first, coarse solve:
+#: with two BLAS threads the changed memory layout changes its rounding, and its path is
+#: sensitive to that.)  Measurements: docs/performance.md.
 REFINE_MUMPS = {"mumps_mem_percent": 20}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter);
