@@ -58,9 +58,9 @@ SHARPNESS = 20.0
 REACH_FIRST_IPOPT = {"mu_strategy": "monotone", "bound_push": 1e-8, "bound_frac": 1e-8}
 #: MUMPS's workspace on the fine meshes: 20 % above its estimate (``mumps_mem_percent``;
 #: IPOPT's default, 1000 %, makes it 11 times the estimate): a block above glibc's largest
-#: mmap threshold (32 MB) is mapped afresh at every factorisation and its pages are zeroed
-#: again by the kernel, at every one of a refinement's factorisations.  A workspace found too
-#: small is enlarged by IPOPT and the factorisation redone.  (Not on the first, coarse solve:
+#: mmap threshold (32 MB) is mapped afresh, and its pages zeroed again by the kernel, at
+#: every factorisation.  A workspace found too small is enlarged by IPOPT and the
+#: factorisation redone.  (Not on the first, coarse solve:
 #: with two BLAS threads the changed memory layout changes its rounding, and its path is
 #: sensitive to that.)  Measurements: docs/performance.md.
 REFINE_MUMPS = {"mumps_mem_percent": 20}
