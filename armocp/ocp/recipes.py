@@ -60,9 +60,9 @@ REACH_FIRST_IPOPT = {"mu_strategy": "monotone", "bound_push": 1e-8, "bound_frac"
 #: IPOPT's default, 1000 %, makes it 11 times the estimate): a block above glibc's largest
 #: mmap threshold (32 MB) is mapped afresh, and its pages zeroed again by the kernel, at
 #: every factorisation.  A workspace found too small is enlarged by IPOPT and the
-#: factorisation redone.  (Not on the first, coarse solve:
-#: with two BLAS threads the changed memory layout changes its rounding, and its path is
-#: sensitive to that.)  Measurements: docs/performance.md.
+#: factorisation redone.  (Not on the first, coarse solve: with two BLAS threads the changed
+#: memory layout changes its rounding, and its path is sensitive to that.)  Measurements:
+#: docs/performance.md.
 REFINE_MUMPS = {"mumps_mem_percent": 20}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter);
