@@ -201,13 +201,24 @@ def refine(sol, N: int, *, guess: str = "resimulated", ipopt: dict | None = None
         w0, lam0 = c.guess_resimulated(sol), None
     else:
         w0, lam0 = c.guess_from(sol), c.multipliers_from(sol)
+    return c, _solve_after(sol, c, w0, lam0)
+
+
+def _solve_after(sol, c, w0, lam0=None, split=None):
+    """``c`` solved from ``w0`` (and multipliers ``lam0``) with ``sol``'s parameters, its
+    stages listed after ``sol``'s (the new stage marked with the ``split`` intervals when
+    given); a failed solve's SolverError carries the same stage list on its ``.result``."""
+    def chain(res):
+        if split is not None:
+            res.stages[-1]["split"] = split
+        res.stages = list(sol.stages) + res.stages
+        return res
+
     try:
-        res = c.solve(sol.p, w0=w0, lam0=lam0)
+        return chain(c.solve(sol.p, w0=w0, lam0=lam0))
     except SolverError as exc:
-        exc.result.stages = list(sol.stages) + exc.result.stages
+        chain(exc.result)
         raise
-    res.stages = list(sol.stages) + res.stages
-    return c, res
 
 
 #: the local-error refinement (:func:`refine_mesh`): an interval whose largest local error
@@ -244,15 +255,7 @@ def refine_mesh(sol, *, tol: float = MESH_TOL, max_splits: int | None = MESH_MAX
     if not split:
         return old, sol
     c = old.remesh(frac.size, ipopt=dict(REFINE_IPOPT["resimulated"], **(ipopt or {})), mesh=frac)
-    try:
-        res = c.solve(sol.p, w0=c.guess_resimulated(sol))
-    except SolverError as exc:
-        exc.result.stages[-1]["split"] = split
-        exc.result.stages = list(sol.stages) + exc.result.stages
-        raise
-    res.stages[-1]["split"] = split
-    res.stages = list(sol.stages) + res.stages
-    return c, res
+    return c, _solve_after(sol, c, c.guess_resimulated(sol), split=split)
 
 
 def _check_static(sol, what):
