@@ -164,8 +164,8 @@ class SimInputs(schema.Strict):
 class SimRun(schema.Strict):
     t_end: Positive                     # s
     dt: Positive = 0.005                # output interval, s
-    rtol: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None   # None: the integrator's default
-    atol: Positive | None = None
+    rtol: Annotated[float, Field(gt=0.0, lt=1.0)] = 1e-6
+    atol: Positive = 1e-6
     method: Literal["cvodes", "idas"] | None = None
 
 

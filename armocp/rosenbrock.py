@@ -36,18 +36,6 @@ gives the 5 ms outputs without shortening steps.  Its six f evaluations per step
 the extra steps of the cheaper methods; it was the fastest in all three cases.  All methods
 met the accuracy asked of the default (joint angles within 1e-4 rad, afferents within 0.5
 pulses/s of CVODES at rtol 1e-10).
-
-Default tolerance (:data:`DEFAULT_TOL`, rtol = atol = 2e-6): the error test is the one CVODES
-uses, but RODAS4's embedded estimate is pessimistic for this ODE, so at the same nominal
-tolerance it lands an order of magnitude closer to the exact solution than CVODES does (at
-1e-6, joint angles within 3e-8 to 5e-6 rad of CVODES at rtol 1e-10, where CVODES itself is
-2e-6 to 7e-5 rad off).  The default is chosen so that the default
-path is more accurate than CVODES at its own default 1e-6 in every case of
-``tests/test_rosenbrock.py`` and ``benchmarks/bench_simulate.py`` (va6: settled arm under
-alpha 0.3, three input pieces, pushed passive arm, full drive, a fast reach-like sequence; va15:
-the first two): at 2e-6 its joint-angle and afferent errors against CVODES at rtol 1e-10 are
-0.01-0.55 of CVODES's at 1e-6 (the largest, 1.8e-5 rad and 0.06 pulses/s, on the reach-like
-sequence).  The figures are in ``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -68,7 +56,7 @@ from .errors import BuildError, ParameterError, UnknownNameError
 from .export import SparseLU, cached_c_library
 from .power_rewrite import rewrite_powers
 
-__all__ = ["METHODS", "DEFAULT_METHOD", "DEFAULT_TOL", "Tableau", "Stepper", "ChunkResult", "stepper", "default_method", "Session"]
+__all__ = ["METHODS", "DEFAULT_METHOD", "Tableau", "Stepper", "ChunkResult", "stepper", "default_method", "Session"]
 
 
 @dataclass(frozen=True)
@@ -164,8 +152,6 @@ METHODS = {
 }
 #: the default method (module docstring: why)
 DEFAULT_METHOD = "rodas4"
-#: default rtol = atol of the Rosenbrock path (see the module's docstring)
-DEFAULT_TOL = 2e-6
 
 #: return codes of the C driver
 STATUS = {0: "ok", 1: "too many steps", 2: "step size underflow", 3: "non-finite state or derivative",
@@ -366,7 +352,7 @@ class Stepper:
             raise MemoryError("armocp_ros_outputs: out of memory")
         return Y
 
-    def integrate(self, x0, u, t_out, *, rtol: float = DEFAULT_TOL, atol: float = DEFAULT_TOL, method: str = DEFAULT_METHOD,
+    def integrate(self, x0, u, t_out, *, rtol: float = 1e-6, atol: float = 1e-6, method: str = DEFAULT_METHOD,
                   h0: float = 0.0, hmax: float = 0.0, max_steps: int = 100000) -> ChunkResult:
         """Integrate from ``x0`` at ``t_out[0]`` with the inputs ``u`` held, returning the
         states at every time of ``t_out`` (s, increasing) that was reached.

@@ -227,8 +227,8 @@ def run_pieces(dae, x0, pieces, *, z0=None, input_name="p", on_piece=None, cache
     return PiecewiseRun(xs, zs, stats, len(pieces))
 
 
-def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=None, rtol: float | None = None,
-             atol: float | None = None, method: str | None = None, chunk: float = 0.25, max_steps: int = 100000,
+def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=None, rtol: float = 1e-6,
+             atol: float = 1e-6, method: str | None = None, chunk: float = 0.25, max_steps: int = 100000,
              progress: bool = False, compiled=False) -> SimResult:
     """Simulate ``arm`` from ``x0`` for ``t_end`` seconds.
 
@@ -242,10 +242,8 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
     - ``method``: ``"rosenbrock"`` (default for the ODE arm where a C compiler is present:
       :mod:`armocp.rosenbrock`, RODAS4 in generated C), ``"cvodes"`` (BDF; the default without
       a compiler, with a warning, or with ``compiled``) or ``"idas"`` (the massless arm's).
-    - ``rtol``, ``atol``: integrator tolerances (defaults: 1e-6, 1e-6 for CVODES and IDAS, joint
-      angles within about 1e-5 rad of a rtol 1e-10 run over the Fig. 7 set-up, twice as fast as
-      atol 1e-8; :data:`armocp.rosenbrock.DEFAULT_TOL` for the Rosenbrock path, chosen to be
-      more accurate than CVODES at 1e-6); ``chunk`` (s): the run is integrated in pieces
+    - ``rtol``, ``atol``: integrator tolerances (defaults 1e-6, 1e-6: joint angles within about
+      1e-5 rad of a rtol 1e-10 run over the Fig. 7 set-up, twice as fast as atol 1e-8); ``chunk`` (s): the run is integrated in pieces
       of this length so that a failure keeps the samples before it and ``progress`` can
       report; ``max_steps``: most steps per output interval (CVODES, IDAS) or per chunk (Rosenbrock).
     - ``compiled``: ``True`` integrates the arm's compiled C code (:func:`armocp.export.compiled_ode`,
@@ -276,12 +274,6 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         raise ParameterError(f"method {method!r}: expected one of {list(INTEGRATORS)}")
     if arm.massless and method != "idas":
         raise ParameterError(f"a massless arm is a DAE: use method='idas', not {method!r}")
-    if rtol is None or atol is None:
-        tol = 1e-6
-        if method == "rosenbrock":
-            from .rosenbrock import DEFAULT_TOL as tol
-        rtol = tol if rtol is None else rtol
-        atol = tol if atol is None else atol
     if method == "rosenbrock" and compiled is not False:
         raise ParameterError("compiled= selects the ODE for CVODES; the Rosenbrock integrator is compiled C already")
     ode_function = None

@@ -7,14 +7,12 @@
         --config va15 --callgrind constant            # instruction counts of one default call
 
 For each configuration, 2 s from a settled state (alpha 0.3, gamma 0.3, output every 5 ms,
-each path at its default tolerances), with constant inputs and with three input pieces (at 0,
-0.5 and 1.2 s), on these paths:
+rtol = atol = 1e-6), with constant inputs and with three input pieces (at 0, 0.5 and 1.2 s),
+on four paths:
 
 - ``graph + CVODES``: ``simulate(..., method="cvodes")``, CVODES on CasADi's SX virtual machine;
 - ``compiled ODE + CVODES``: ``simulate(..., method="cvodes", compiled=True)``;
-- ``default (Rosenbrock C)``: ``simulate(...)``, the generated adaptive integrator (armocp.rosenbrock)
-  at its default rtol = atol = ``rosenbrock.DEFAULT_TOL``, and the same at 1e-6, the CVODES
-  paths' tolerance;
+- ``default (Rosenbrock C)``: ``simulate(...)``, the generated adaptive integrator (armocp.rosenbrock);
 - ``fixed 1 ms ROS2 (C)``: the export's fixed-step ROS2 loop (armocp.export), 2 x 1000 steps, the C
   loop called through ctypes.
 
@@ -152,11 +150,10 @@ def run_config(config):
     grid = np.linspace(0.0, T_END, int(round(T_END / DT)) + 1)
     for label, u in (("constant inputs", pieces[0][1]), ("three input pieces (0, 0.5, 1.2 s)", pieces)):
         ref = simulate(arm, T_END, u, x0, dt=DT, rtol=1e-10, atol=1e-12, method="cvodes", compiled=True)
-        print(f" {label}, 2 s, CVODES at rtol = atol = 1e-6, the default path at {rosenbrock.DEFAULT_TOL:g}:")
+        print(f" {label}, 2 s, rtol = atol = 1e-6:")
         for name, kwargs in (("graph + CVODES", {"method": "cvodes"}),
                              ("compiled ODE + CVODES", {"method": "cvodes", "compiled": True}),
-                             ("default (Rosenbrock C)", {}),
-                             ("Rosenbrock C at 1e-6", {"rtol": 1e-6, "atol": 1e-6})):
+                             ("default (Rosenbrock C)", {})):
             res, wall, cpu = timed(lambda kw=kwargs: simulate(arm, T_END, u, x0, dt=DT, **kw))
             dq, da = errors(arm, res.x, res.y, ref)
             report(name, wall, cpu, res.stats["n_steps"], res.stats.get("n_rejected"), res.stats["n_fevals"], dq, da)
@@ -191,7 +188,7 @@ def compare_methods(config="va6"):
         ref = simulate(arm, T_END, u, x0, dt=DT, rtol=1e-10, atol=1e-12, method="cvodes", compiled=True)
         print(f" {case}:")
         for m, tb in rosenbrock.METHODS.items():
-            res, wall, cpu = timed(lambda m=m: st.integrate(x0, u, grid, method=m, rtol=1e-6, atol=1e-6))
+            res, wall, cpu = timed(lambda m=m: st.integrate(x0, u, grid, method=m))
             Y = st.outputs(res.x, np.tile(u, (len(res.x), 1)))
             dq, da = errors(arm, res.x, Y, ref)
             s = res.stats
@@ -223,8 +220,8 @@ def instruction_count_run(config, pieces):
 
 # ------------------------------------------------------------------ closed loop (armocp.spinal)
 def closed_loop_cost(presets=("stretch_reflex", "full"), repeat=3):
-    """The va6 run above (2 s, constant alpha 0.3, gamma 0.3, output every 5 ms, default
-    Rosenbrock path at its default tolerances) with the spinal circuits closed: each closed loop starts in
+    """The va6 run above (2 s, constant alpha 0.3, gamma 0.3, rtol = atol = 1e-6, output every
+    5 ms, default Rosenbrock path) with the spinal circuits closed: each closed loop starts in
     the open arm's settled state with the same excitations 0.3 (descending drives from
     ``ClosedLoopArm.descending_for``), so only the feedback differs.  Prints per preset the
     states, CPU time (median of ``repeat`` after a warm-up), step attempts (accepted +
@@ -236,7 +233,7 @@ def closed_loop_cost(presets=("stretch_reflex", "full"), repeat=3):
 
     arm = VirtualArm("va6")
     q0 = np.array([60 * DEG, 80 * DEG])
-    print(f"\n== closed-loop va6 (default Rosenbrock path, 2 s, rtol = atol = {rosenbrock.DEFAULT_TOL:g}; load average "
+    print(f"\n== closed-loop va6 (default Rosenbrock path, 2 s, rtol = atol = 1e-6; load average "
           f"{os.getloadavg()[0]:.1f})")
     base = None
     for preset in ("open", *presets):

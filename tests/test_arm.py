@@ -190,7 +190,7 @@ def test_tolerance_convergence(va6):
     arm, ref, _ = run_simulation(builtin("fig7"))
     x0 = ref.x[0]
     tight = simulate(va6, 2.0, ref.u[0], x0, rtol=1e-10, atol=1e-12)
-    loose = simulate(va6, 2.0, ref.u[0], x0)  # the default tolerances
+    loose = simulate(va6, 2.0, ref.u[0], x0)  # the defaults: rtol 1e-6, atol 1e-6
     for j in va6.joints:
         assert np.max(np.abs(loose[f"{j}.q"] - tight[f"{j}.q"])) < 1e-3
 

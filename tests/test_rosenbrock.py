@@ -20,7 +20,7 @@ from armocp.problems import builtin, run_simulation
 from armocp.simulation import simulate
 
 DEG = math.pi / 180
-# the accuracy asked of the default path against CVODES at rtol 1e-10, at its default tolerances
+# the accuracy against CVODES at rtol 1e-10, at the default tolerances (rtol = atol = 1e-6)
 Q_TOL = 1e-4          # rad
 AFFERENT_TOL = 0.5    # pulses/s
 
@@ -153,14 +153,6 @@ def test_fast_reach_like_input_sequence_matches_tight_cvodes(va6):
     ref = _reference(va6, 0.8, pieces, x0)
     assert np.abs(ref["elbow.q"] - x0[1]).max() > 0.2, "the sequence is meant to move the arm fast"
     _assert_close_to(va6, res, ref)
-    # the default tolerance is chosen to be more accurate than CVODES at its own default
-    cvodes = simulate(va6, 0.8, pieces, x0, method="cvodes", compiled=True)
-    assert cvodes.settings["rtol"] == 1e-6 and res.settings["rtol"] == rosenbrock.DEFAULT_TOL
-    joints = [f"{j}.q" for j in va6.joints]
-    afferents = [f"{m}.{s}" for m in va6.muscles for s in ("Ia", "II", "Ib")]
-    for what, signals in (("joint angles (rad)", joints), ("afferents (pulses/s)", afferents)):
-        ours, theirs = (max(np.abs(r[s] - ref[s]).max() for s in signals) for r in (res, cvodes))
-        assert ours < theirs, f"{what}: the default path is {ours:.3g} off, CVODES at 1e-6 {theirs:.3g}"
 
 
 def test_stepper_is_built_once_and_failure_keeps_samples(va6, monkeypatch):
