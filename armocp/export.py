@@ -300,11 +300,12 @@ def find_tool(variable: str, names) -> tuple[str | None, str]:
 
 def _compile(cc: str, sources, library: Path, opt: str = CFLAGS[0]) -> tuple[list[list[str]], float]:
     """Compile C ``sources`` into the shared ``library`` (``cc -O2 -ffp-contract=off -fPIC``,
-    or the optimisation flags ``opt``, separated by spaces): one command for one source; several are compiled
+    or the optimisation flags ``opt``, separated by spaces, given after :data:`FP_FLAGS` so that
+    they may override it): one command for one source; several are compiled
     concurrently to objects and linked (the step and the rest of the model are two large
     files: this halves the wall time on two cores)."""
     sources = [Path(s) for s in ([sources] if isinstance(sources, (str, Path)) else sources)]
-    flags = (*opt.split(), *FP_FLAGS, CFLAGS[1])  # compile flags; CFLAGS[2] (-shared) links
+    flags = (*FP_FLAGS, *opt.split(), CFLAGS[1])  # compile flags (opt may override FP_FLAGS); CFLAGS[2] links
     if len(sources) == 1:
         cmds = [[cc, *flags, CFLAGS[2], str(sources[0]), "-o", str(library), "-lm"]]
         link = None

@@ -18,7 +18,8 @@ solve per stage, no Newton iteration.  Everything inside the step loop is C:
   Wanner's code RODAS) and output at the requested times, one call per output chunk.
 
 The four functions (and the outputs h) are compiled once per machine into one shared library
-(:func:`armocp.export.cached_c_library`), the driver into another, and loaded with ctypes;
+(:func:`armocp.export.cached_c_library`; with fused multiply-adds and, on x86-64, AVX2-generation
+instructions where the CPU has them, :func:`model_opt`), the driver into another, and loaded with ctypes;
 :func:`stepper` builds them once per arm and process.  Inputs are constant within a call: a
 change of input is a new call (a restart of the one-step method: no history to discard), never
 a rebuild.  A :class:`Session` keeps one driver session for a simulation: its work space, f and
@@ -43,6 +44,7 @@ from __future__ import annotations
 import copy
 import ctypes
 import math
+import platform
 import re
 import warnings
 import weakref
@@ -233,6 +235,35 @@ _DRIVER = {}
 #: inline CasADi's small helper functions (sq, fmax wrappers; -fPIC otherwise keeps every
 #: global function replaceable at load time): 2-3 % fewer instructions, the same rounding
 MODEL_OPT = "-O2 -fno-semantic-interposition"
+#: x86-64-v3's CPU features (Haswell and later; /proc/cpuinfo's names)
+X86_64_V3 = ("avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave")
+
+
+def model_opt(cpu_flags: set[str] | None = None, machine: str | None = None) -> str:
+    """The model library's flags for this CPU: :data:`MODEL_OPT`, and where the CPU has them
+    fused multiply-adds with contraction (``-ffp-contract=fast``; each a*b + c rounded once)
+    and, on x86-64, the AVX2 generation's instructions (``-march=x86-64-v3``: VEX-encoded
+    scalar code, no switches between SSE and AVX code at glibc's exp and log, which use
+    AVX2 and FMA).  The Rosenbrock path is checked against CVODES at rtol 1e-10, not
+    bit-compared with CasADi's virtual machine, so it need not round as the graph does.
+    The flags are part of the cached library's key: a CPU without these features builds and
+    loads a library of its own."""
+    machine = machine or platform.machine().lower()
+    if machine in ("aarch64", "arm64"):  # FMA is part of the base architecture
+        return MODEL_OPT + " -ffp-contract=fast"
+    if machine in ("x86_64", "amd64"):
+        if cpu_flags is None:
+            try:
+                text = open("/proc/cpuinfo").read()
+            except OSError:
+                return MODEL_OPT
+            line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
+            cpu_flags = set(line.partition(":")[2].split())
+        if all(f in cpu_flags for f in X86_64_V3):
+            return MODEL_OPT + " -march=x86-64-v3 -ffp-contract=fast"
+    return MODEL_OPT
+
+
 #: the driver's optimisation flag: -O3 vectorises its passes over the state (elementwise, so
 #: they round as at -O2; no -ffast-math)
 DRIVER_OPT = "-O3"
@@ -305,11 +336,12 @@ class Stepper:
 
     ``name`` prefixes the C symbols and names the cached model library (the driver is one
     library for every model); ``outputs``: optional SX expressions y(x, u), compiled too
-    (:meth:`outputs`).  Raises :class:`~armocp.errors.BuildError` when it cannot be compiled
-    (no C compiler, an unwritable cache, a compiler error)."""
+    (:meth:`outputs`); ``opt``: the model library's compiler flags (default
+    :func:`model_opt`, chosen for this CPU).  Raises :class:`~armocp.errors.BuildError` when it
+    cannot be compiled (no C compiler, an unwritable cache, a compiler error)."""
 
     def __init__(self, name: str, x: ca.SX, u: ca.SX, ode: ca.SX, outputs: ca.SX | None = None,
-                 opt: str = MODEL_OPT):
+                 opt: str | None = None):
         self.name = re.sub(r"[^A-Za-z0-9_]", "_", name)
         self.nx, self.nu = x.numel(), u.numel()
         self.ny = 0 if outputs is None else outputs.numel()
@@ -327,7 +359,7 @@ class Stepper:
             cg.add(fn)
             sources[fn.name()] = inline_min_max(cg.dump())
         self._outputs = _driver()["outputs"]
-        self.library = cached_c_library(sources, self.name + "_rosenbrock", opt)
+        self.library = cached_c_library(sources, self.name + "_rosenbrock", model_opt() if opt is None else opt)
         self._lib = ctypes.CDLL(str(self.library))  # kept: the addresses below live in it
 
         def address(symbol):

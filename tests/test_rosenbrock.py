@@ -153,6 +153,22 @@ def test_fast_reach_like_input_sequence_matches_tight_cvodes(va6):
     ref = _reference(va6, 0.8, pieces, x0)
     assert np.abs(ref["elbow.q"] - x0[1]).max() > 0.2, "the sequence is meant to move the arm fast"
     _assert_close_to(va6, res, ref)
+    # at the same tolerances, the default path is closer to the exact solution than CVODES
+    cvodes = simulate(va6, 0.8, pieces, x0, method="cvodes", compiled=True)
+    assert cvodes.settings["rtol"] == res.settings["rtol"]
+    joints = [f"{j}.q" for j in va6.joints]
+    afferents = [f"{m}.{s}" for m in va6.muscles for s in ("Ia", "II", "Ib")]
+    for what, signals in (("joint angles (rad)", joints), ("afferents (pulses/s)", afferents)):
+        ours, theirs = (max(np.abs(r[s] - ref[s]).max() for s in signals) for r in (res, cvodes))
+        assert ours < theirs, f"{what}: the default path is {ours:.3g} off, CVODES {theirs:.3g}"
+
+
+def test_model_library_flags_follow_the_cpu():
+    v3 = set(rosenbrock.X86_64_V3)
+    assert rosenbrock.model_opt(v3 | {"sse2"}, "x86_64").endswith("-march=x86-64-v3 -ffp-contract=fast")
+    assert rosenbrock.model_opt(v3 - {"fma"}, "x86_64") == rosenbrock.MODEL_OPT  # e.g. Sandy Bridge
+    assert rosenbrock.model_opt(set(), "arm64").endswith("-ffp-contract=fast")  # FMA in the base ISA
+    assert rosenbrock.model_opt(set(), "ppc64le") == rosenbrock.MODEL_OPT
 
 
 def test_stepper_is_built_once_and_failure_keeps_samples(va6, monkeypatch):
