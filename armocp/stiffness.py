@@ -92,6 +92,11 @@ class StaticModel:
         names = ["p", "J", "F_hand", "Kx"]
         self.endpoint = ca.Function("static_endpoint", [q, a, l], [e[n] for n in names],
                                     ["q", "alpha", "lce_norm"], names)
+        # K_q and K_x alone, for problems that constrain them: the derivatives of a call
+        # cover every output of the function called, so the many-output functions above
+        # would make an NLP's Hessian compute all of them
+        self.joint_stiffness = ca.Function("static_Kq", [q, a, l], [e["Kq"]], ["q", "alpha", "lce_norm"], ["Kq"])
+        self.endpoint_stiffness = ca.Function("static_Kx", [q, a, l], [e["Kx"]], ["q", "alpha", "lce_norm"], ["Kx"])
 
     def expressions(self, q, alpha, lce) -> dict:
         """The static quantities as expressions of the given (SX) q (rad), alpha (-), lce (L0).

@@ -279,6 +279,47 @@ def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective
         np.testing.assert_allclose(mine, want, rtol=0, atol=1e-12 * np.abs(want).max())
 
 
+@pytest.mark.parametrize("compiled", [pytest.param(True, marks=pytest.mark.heavy), False])
+def test_stiffness_goals_derivatives_equal_casadi_ad_of_the_nlp(arm, posture_B, compiled, monkeypatch):
+    """Stiffness goals are point functions: their Jacobian and Hessian are taken at one mesh
+    point and mapped (compiled or in the virtual machine), the given X_0's entries left out;
+    CasADi's AD of the whole NLP graph (through the static stiffness calls) is the reference,
+    at a random point and random multipliers, with other goal rows beside them."""
+    import casadi as ca
+
+    from armocp.ocp import transcription
+
+    # compiled (a minute's compilation once per machine, hence heavy) or the virtual machine
+    monkeypatch.setattr(transcription, "POINT_ROWS_COMPILED_FROM", 1 if compiled else 10 ** 6)
+    G = ocp.goals
+    alpha = np.clip(posture_B.alpha, 0, 1)
+    x0 = arm.steady_state(posture_B.q + np.radians([2.0, -2.0]), alpha, 0.3, 0.3)
+    goals = [G.Effort(), G.JointTarget({"shoulder.q": posture_B.q[0], "elbow.q": posture_B.q[1]}), G.AtRest(),
+             G.JointStiffness(at="every", bounds=(1.0, None)),
+             G.EndpointStiffness(direction=(1.0, 0.5), bounds=(10.0, None))]
+    prob = ocp.ArmProblem(arm, 0.3, 3, goals, start=x0).build()
+    assert dict(prob.row_groups)["joint stiffness"].size == 4       # mesh points 0..3
+    rng = np.random.default_rng(11)
+    lo, hi = prob.lbw.copy(), prob.ubw.copy()
+    lo[~np.isfinite(lo)], hi[~np.isfinite(hi)] = -1.0, 1.0
+    w0 = prob.layout.pack(np.tile(prob.reduce(x0)[:, None], (1, 4)), np.tile(prob.reduce(x0)[:, None], (1, 6)),
+                          np.tile(alpha[:, None], (1, 3)))
+    w = np.clip(w0 * rng.uniform(0.97, 1.03, prob.nw), lo, hi)
+    lam_g, lam_f = rng.normal(size=prob.ng), 0.7
+    nlp = prob.nlp
+    p = np.zeros(nlp["p"].numel())
+    ref = ca.Function("ref", [nlp["x"], nlp["p"]],
+                      [ca.jacobian(nlp["g"], nlp["x"]),
+                       ca.triu(ca.hessian(lam_f * nlp["f"] + ca.dot(ca.DM(lam_g), nlp["g"]), nlp["x"])[0])])
+    J_ref, H_ref = (ca.densify(m).full() for m in ref(w, p))
+    _, J = prob.solver.get_function("nlp_jac_g")(w, p)
+    H = prob.solver.get_function("nlp_hess_l")(w, p, lam_f, lam_g)
+    rows = np.concatenate([dict(prob.row_groups)[n] for n in ("joint stiffness", "end-point stiffness")])
+    assert np.abs(H_ref).max() > 1.0 and np.abs(J_ref[rows]).max() > 0     # not a comparison of zeros
+    for mine, want in ((ca.densify(J).full(), J_ref), (ca.densify(H).full(), H_ref)):
+        np.testing.assert_allclose(mine, want, rtol=0, atol=1e-10 * np.abs(want).max())
+
+
 def test_without_a_compiler_the_derivatives_fall_back_to_the_virtual_machine(posture_B, tmp_path, monkeypatch):
     """No C compiler and nothing cached: a clear warning naming the reason, and the same
     problem still solves (on the virtual machine)."""

@@ -7,7 +7,9 @@ to C when the ODE has a key) are mapped over all N*d points, and each mapped non
 at its (row, column) of the stage-ordered matrices by a constant index map (a sparse sum
 where several land on one entry: the d points' control-control blocks).  The mesh algebra is a
 constant matrix; the goals' rows and the objective are differentiated by CasADi (constant
-results evaluated once).  Equal to CasADi's AD of the whole NLP (tested), at a fraction of
+results evaluated once), except goals that are one function of a mesh point repeated over
+points (:class:`~armocp.ocp.goals.PointRows`, e.g. a stiffness floor at every mesh point),
+whose derivatives are taken at one point and mapped like the dynamics'.  Equal to CasADi's AD of the whole NLP (tested), at a fraction of
 its cost (measurements: ``docs/performance.md``).
 """
 
@@ -16,19 +18,29 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["assemble", "point_functions", "COMPILE_OPT"]
+__all__ = ["assemble", "point_functions", "point_row_functions", "COMPILE_OPT", "POINT_ROWS_COMPILED_FROM"]
 
 #: optimisation flag of compiled point derivatives: -O1 compiles the arm's Hessian faster than
 #: -O2 or -O3 and runs it as fast (measurements: docs/performance.md)
 COMPILE_OPT = "-O1"
+#: a goal's point function is compiled when it applies at this many mesh points or more (a
+#: floor along a trajectory): its Hessian takes ~3 ms per point in the virtual machine and
+#: ~0.2 ms compiled, and the compilation ~1 min once per machine (the stiffness goals of va6);
+#: at one point (a goal at T) the virtual machine costs less than the compilation ever saves
+POINT_ROWS_COMPILED_FROM = 25
 
 
-def assemble(lay, w, P, g, gg, J, K, n_dyn, rows_per_stage, jac_fn, hess_fn):
+def assemble(lay, w, P, g, gg, J, K, n_dyn, rows_per_stage, jac_fn, hess_fn, Xm=None, U=None, point_rows=(),
+             generic=None):
     """IPOPT's ``nlp_jac_g`` and ``nlp_hess_l`` for the NLP (w, P, f = J, g): the
     dynamics' part from the point derivatives ``jac_fn``, ``hess_fn`` mapped over the
     mesh and scattered into place, the mesh algebra ``K`` (the constant Jacobian of the
     first ``n_dyn`` rows with the dynamics free), the goals' rows ``gg`` and the objective
-    by CasADi's AD (constant ones evaluated once)."""
+    by CasADi's AD (constant ones evaluated once) -- except the goal rows of ``point_rows``,
+    (first row in gg, :class:`~armocp.ocp.goals.PointRows`, its :func:`point_row_functions`),
+    whose derivatives are mapped over their points like the dynamics' (``Xm``: the mesh
+    states, ``U``: the controls, as expressions of w and P); ``generic``: (the other goal
+    rows as one expression, their positions in gg), when there are point rows."""
     N, d, nx, nu = lay.N, lay.d, lay.nx, lay.nu
     n_pts, nw, ng = N * d, lay.n, g.numel()
     Zp = ca.reshape(w[lay.points.ravel().tolist()], nx, n_pts)
@@ -62,13 +74,20 @@ def assemble(lay, w, P, g, gg, J, K, n_dyn, rows_per_stage, jac_fn, hess_fn):
                     upper=True)
     Kfull = ca.vertcat(K, ca.DM(ng - n_dyn, nw))
     jac = jac_dyn + Kfull
-    if gg.numel():
-        Jg = ca.jacobian(gg, w)
-        Jg = _constant_or(Jg, [w, P])
+    # the other goal rows: given apart (a selection from gg would differentiate the point
+    # rows' expressions too, with zero seeds)
+    gk, keep = (gg, np.arange(gg.numel())) if generic is None else generic
+    if keep.size:
+        Jg = _constant_or(ca.jacobian(gk, w), [w, P])
+        if keep.size < gg.numel():  # the generic rows back into their places
+            Jg = ca.mtimes(ca.DM(ca.Sparsity.triplet(gg.numel(), keep.size, keep.tolist(), list(range(keep.size))), 1.0), Jg)
         jac = jac + ca.vertcat(ca.MX(n_dyn, nw), Jg)
-        Hg = ca.triu(ca.hessian(ca.dot(lam_g[n_dyn:], gg), w)[0])
+        Hg = ca.triu(ca.hessian(ca.dot(lam_g[(n_dyn + keep).tolist()], gk), w)[0])
         if Hg.nnz():
             hess = hess + Hg
+    for r0, pr, (pjac, phess) in point_rows:
+        dj, dh = _point_rows_derivatives(lay, pr, pjac, phess, n_dyn + r0, Xm, U, lam_g, (ng, nw))
+        jac, hess = jac + dj, hess + dh
     Hf = _constant_or(ca.triu(ca.hessian(J, w)[0]), [w, P])
     if Hf.nnz():
         hess = hess + lam_f * Hf
@@ -76,6 +95,64 @@ def assemble(lay, w, P, g, gg, J, K, n_dyn, rows_per_stage, jac_fn, hess_fn):
     hess_lag = ca.Function("nlp_hess_l", [w, P, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
                            ["hess_gamma_x_x"])
     return jac_g, hess_lag
+
+
+def _point_rows_derivatives(lay, pr, pjac, phess, row0, Xm, U, lam_g, shape):
+    """The Jacobian (shape) and triu Hessian (w x w) of the rows ``pr`` (numbered from
+    ``row0`` in g): the point derivatives mapped over the points and scattered into place;
+    the entries of states that are not variables (a given X_0) are left out."""
+    nx, nu = Xm.size1(), U.size1()
+    m, n_p = pr.function.size1_out(0), len(pr.points)
+    ks, js = [k for k, _ in pr.points], [j for _, j in pr.points]
+    Xp = ca.horzcat(*[Xm[:, k] for k in ks])
+    Up = ca.horzcat(*[U[:, j] for j in js])
+    rows = row0 + np.arange(n_p * m).reshape(n_p, m)
+    # the w column of every local variable [x; u] of every point (-1: not a variable)
+    cols = np.full((n_p, nx + nu), -1, dtype=int)
+    for i, (k, j) in enumerate(pr.points):
+        if lay.X[k] is not None:
+            cols[i, :nx] = lay.X[k]
+        cols[i, nx:] = lay.controls[j]
+    Lp = ca.reshape(lam_g[rows.ravel().tolist()], m, n_p)
+
+    def place(values, spr, rmap, cmap, upper, out_shape):
+        r, c = (np.asarray(v, dtype=int) for v in spr.get_triplet())
+        R, C = rmap[:, r], cmap[:, c]
+        ok = ((R >= 0) & (C >= 0)).ravel()
+        if not ok.any():
+            return ca.MX(*out_shape)
+        vals = ca.sparsity_cast(values, ca.Sparsity.dense(values.nnz(), 1))
+        if not ok.all():
+            vals = vals[np.flatnonzero(ok).tolist()]
+        return _scatter(vals, R.ravel()[ok], C.ravel()[ok], out_shape, upper=upper)
+
+    jac = place(pjac.map(n_p, "serial")(Xp, Up), pjac.sparsity_out(0), rows, cols, False, shape)
+    hess = place(phess.map(n_p, "serial")(Xp, Up, Lp), phess.sparsity_out(0), cols, cols, True, (shape[1], shape[1]))
+    return jac, hess
+
+
+_POINT_ROWS = {}
+
+
+def point_row_functions(fn, key, compiled: bool):
+    """(jacobian, hessian) of a point function ``fn`` (x, u) -> rows: d rows/d[x; u] and the
+    triu Hessian of lam . rows in [x; u], SX; compiled to C where ``compiled`` and the ODE has
+    a ``key`` (as :func:`point_functions`; no compiler: the virtual machine, with a warning).
+    Cached per process by the function's serialised graph."""
+    digest = (fn.serialize(), bool(compiled and key is not None))
+    if digest not in _POINT_ROWS:
+        x, u = ca.SX.sym("x", fn.size1_in(0)), ca.SX.sym("u", fn.size1_in(1))
+        lam = ca.SX.sym("lam", fn.size1_out(0))
+        r = fn(x, u)
+        v = ca.vertcat(x, u)
+        fns = (ca.Function(f"{fn.name()}_jacobian", [x, u], [ca.jacobian(r, v)], {"cse": True}),
+               ca.Function(f"{fn.name()}_hessian", [x, u, lam], [ca.triu(ca.hessian(ca.dot(lam, r), v)[0])],
+                           {"cse": True}))
+        if digest[1]:
+            from ..export import compiled_or_symbolic
+            fns, _ = compiled_or_symbolic(fns, f"{key}_{fn.name()}", f"derivatives of {fn.name()}", COMPILE_OPT)
+        _POINT_ROWS[digest] = fns
+    return _POINT_ROWS[digest]
 
 
 def point_functions(ode, compiled: bool):

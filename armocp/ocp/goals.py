@@ -10,7 +10,8 @@ integrals over time replaced by their integrands) -- and is used either
 - as a constraint (no weight): ``bounds[0] <= quantity <= bounds[1]`` (default 0 = 0, or
   +-``tolerance`` for targets).
 
-Times: ``at="final"`` (T), ``"initial"`` (0) or a time in s (the nearest mesh point).
+Times: ``at="final"`` (T), ``"initial"`` (0) or a time in s (the nearest mesh point); the
+stiffness goals also take ``at="every"`` (one row per mesh point).
 Names are the ODE's own (``elbow.q``, ``alpha.BS``, ``hand.x``, ``BS.Ia``).  Target values
 may be numbers or problem parameters (:meth:`~armocp.ocp.transcription.DynamicProblem.parameter`),
 which change between solves without a rebuild.
@@ -26,7 +27,7 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["Goal", "GoalTerms", "evaluate_goals", "Effort", "Deviation", "StateAt", "InitialState", "FinalState", "AtRest", "JointTarget",
+__all__ = ["Goal", "GoalTerms", "PointRows", "evaluate_goals", "Effort", "Deviation", "StateAt", "InitialState", "FinalState", "AtRest", "JointTarget",
            "HandAt", "MinimumTime", "Settled", "OutputBand", "OutputTracking", "Periodic", "JointStiffness", "EndpointStiffness"]
 
 EIG_EPS = 1e-6   # N m/rad: regularisation of the closed-form smallest eigenvalue at isotropy
@@ -57,6 +58,11 @@ class Goal:
     def quantity(self, pts):
         raise NotImplementedError
 
+    def point_rows(self, pts) -> "PointRows | None":
+        """The quantity as one function of a mesh point's state and controls repeated over
+        points (:class:`PointRows`), where it is that; None (the default) otherwise."""
+        return None
+
     def cost(self, pts):
         q = self.quantity(pts)
         return self.weight * (ca.sum1(q) if self.linear_cost else ca.sumsqr(q))
@@ -76,6 +82,18 @@ class Goal:
 
 
 @dataclass
+class PointRows:
+    """A goal's rows as one function of a mesh point: row block i is ``function(x_k, u_j)``
+    for ``points[i] = (k, j)`` (mesh point k, the controls of interval j).  The transcription
+    differentiates the function once, at one point, and maps its derivatives over the points,
+    as it does the dynamics (:mod:`armocp.ocp.derivatives`), instead of differentiating every
+    row through the NLP's expression graph."""
+
+    function: ca.Function
+    points: list
+
+
+@dataclass
 class GoalTerms:
     """The goals of a problem evaluated on its variables: each goal's quantity by name, the
     cost terms, and the constraint rows with their limits and row numbers (``groups``:
@@ -87,12 +105,14 @@ class GoalTerms:
     lower: list = field(default_factory=list)
     upper: list = field(default_factory=list)
     groups: list = field(default_factory=list)
+    #: (first row, :class:`PointRows`) of the constraint goals that are point functions
+    point_rows: list = field(default_factory=list)
 
 
-def evaluate_goals(goals, pts, first_row: int) -> GoalTerms:
+def evaluate_goals(goals, pts, first_row: int, point_rows: bool = False) -> GoalTerms:
     """Every goal of ``goals`` on the points ``pts``, as costs or constraint rows (numbered
     from ``first_row``).  A cost of zero weight reports its value and adds no term (nor its
-    derivatives)."""
+    derivatives).  ``point_rows``: also collect the constraint goals' :class:`PointRows`."""
     terms, r0 = GoalTerms(), first_row
     for g in goals:
         v = g.quantity(pts)
@@ -102,6 +122,9 @@ def evaluate_goals(goals, pts, first_row: int) -> GoalTerms:
                 terms.costs.append(g.cost(pts))
         else:
             lo, hi = g.limits(v.numel())
+            pr = g.point_rows(pts) if point_rows else None
+            if pr is not None:
+                terms.point_rows.append((r0, pr))
             terms.rows.append(v)
             terms.lower.append(lo)
             terms.upper.append(hi)
@@ -339,29 +362,53 @@ class Settled(Goal):
         return ca.vertcat(*parts)
 
 
-def _static_inputs(pts, k):
-    """q (rad), alpha (-), Lce (L0) of an arm ODE at mesh point k (the drive of the interval
-    ending there), for the static stiffness of :mod:`armocp.stiffness`."""
-    ode = pts.ode
+def _static_args(ode, x, u):
+    """q (rad), alpha (-), Lce (L0) of an arm ODE's state x and controls u, for the static
+    stiffness of :mod:`armocp.stiffness`."""
     arm = getattr(ode, "arm", None)
     if arm is None:
         raise ParameterError("stiffness goals need an arm ODE (armocp.ocp.arm_ode)")
-    x, u = pts.x(k), pts.u(max(k - 1, 0))
     q = x[[ode.x_names.index(n) for n in ode.positions]]
     alpha = u[[ode.u_names.index(f"alpha.{m}") for m in arm.muscles]]
     lce = x[[ode.x_names.index(f"{m}.Lce") for m in arm.muscles]]
     return arm, q, alpha, lce
 
 
+def _stiffness_points(pts, at):
+    """(mesh point, interval of its drive) of a stiffness goal: the drive of the interval
+    ending at the point (the first interval's at 0); ``at="every"``: every mesh point."""
+    ks = sorted({pts.k_at(float(t)) for t in pts.t}) if at == "every" else [pts.k_at(at)]
+    return [(k, max(k - 1, 0)) for k in ks]
+
+
+class _StiffnessGoal(Goal):
+    """A stiffness quantity at one mesh point or at every one (``at``): a point function."""
+
+    def of(self, arm, q, a, lce):
+        """The quantity from q, alpha, Lce (expressions)."""
+        raise NotImplementedError
+
+    def quantity(self, pts):
+        return ca.vertcat(*[self.of(*_static_args(pts.ode, pts.x(k), pts.u(j))) for k, j in _stiffness_points(pts, self.at)])
+
+    def point_rows(self, pts):
+        ode = pts.ode
+        x, u = ca.SX.sym("x", ode.nx), ca.SX.sym("u", ode.nu)
+        fn = ca.Function("point_" + type(self).__name__.lower(), [x, u],
+                         [self.of(*_static_args(ode, x, u))], {"cse": True})
+        return PointRows(fn, _stiffness_points(pts, self.at))
+
+
 def _lambda_min(K):
     return 0.5 * (ca.trace(K) - ca.sqrt((K[0, 0] - K[1, 1]) ** 2 + 4 * K[0, 1] ** 2 + EIG_EPS ** 2))
 
 
-class JointStiffness(Goal):
+class JointStiffness(_StiffnessGoal):
     """Joint stiffness K_q (N m/rad; :mod:`armocp.stiffness`, the static stiffness at the
     state's q and fascicle lengths with the drive of the interval ending there: exact for
-    settled muscles) at a time: its smallest eigenvalue (two joints; closed form), or
-    d^T K_q d along a unit ``direction`` in joint space.  E.g. ``bounds=(2.0, None)``.
+    settled muscles) at a time (``at="every"``: at every mesh point): its smallest
+    eigenvalue (two joints; closed form), or d^T K_q d along a unit ``direction`` in joint
+    space.  E.g. ``bounds=(2.0, None)``.
 
     At the end of a movement the drive of the last interval has not settled the activation
     (its rise time is tens of ms), so the stiffness the arm has there is lower than this
@@ -374,11 +421,10 @@ class JointStiffness(Goal):
         super().__init__(weight=weight, bounds=bounds, name=name or "joint stiffness")
         self.at, self.direction = at, direction
 
-    def quantity(self, pts):
+    def of(self, arm, q, a, lce):
         from ..stiffness import static_model
 
-        arm, q, a, lce = _static_inputs(pts, pts.k_at(self.at))
-        K = static_model(arm).stiffness(q, a, lce)[1]
+        K = static_model(arm).joint_stiffness(q, a, lce)
         if self.direction is None:
             if arm.nq != 2:
                 raise ParameterError("the closed-form smallest eigenvalue needs two joints; give a direction")
@@ -388,7 +434,7 @@ class JointStiffness(Goal):
         return ca.mtimes([d.T, K, d])
 
 
-class EndpointStiffness(Goal):
+class EndpointStiffness(_StiffnessGoal):
     """End-point stiffness K_x in the horizontal plane (N/m; :mod:`armocp.stiffness`, same
     static evaluation as :class:`JointStiffness`) at a time: d^T K_x d along a unit
     ``direction`` (x, z), or with ``measure="area"`` the stiffness ellipse's area
@@ -406,11 +452,10 @@ class EndpointStiffness(Goal):
         if measure == "area":
             self.unit = "N^2/m^2"
 
-    def quantity(self, pts):
+    def of(self, arm, q, a, lce):
         from ..stiffness import static_model
 
-        arm, q, a, lce = _static_inputs(pts, pts.k_at(self.at))
-        Kx = static_model(arm).endpoint(q, a, lce)[3]
+        Kx = static_model(arm).endpoint_stiffness(q, a, lce)
         if self.measure == "area":
             return math.pi * ca.det(Kx)
         if self.measure == "minor":

@@ -50,7 +50,7 @@ import numpy as np
 
 from ..errors import ParameterError, SolverError, UnknownNameError
 from .goals import Goal, InitialState, evaluate_goals
-from .derivatives import assemble, point_functions
+from .derivatives import POINT_ROWS_COMPILED_FROM, assemble, point_functions, point_row_functions
 from .layout import Layout
 from .solution import Solution
 from .solvers import check_solver, fatrop_structure, solver_function, status_text
@@ -366,7 +366,7 @@ class DynamicProblem:
         if self.mesh_variables:
             self.row_groups.append(("continuity", np.concatenate(
                 [k * rows_per_stage + nx * d + np.arange(nx) for k in range(N)])))
-        terms = evaluate_goals([g for g in self.goals if g is not x0_goal], pts, first_row=n_dyn)
+        terms = evaluate_goals([g for g in self.goals if g is not x0_goal], pts, first_row=n_dyn, point_rows=True)
         self.goal_functions = terms.values
         f_terms += terms.costs
         g_rows += terms.rows
@@ -393,7 +393,17 @@ class DynamicProblem:
         self.lbw, self.ubw = lbw, ubw
         t0 = time.perf_counter()
         (jac_fn, hess_fn), self.compiled = point_functions(self.ode, self.compiled)
-        jac_g, hess_lag = assemble(self.layout, w, P, g, gg, J, ca.sparsify(K), n_dyn, rows_per_stage, jac_fn, hess_fn)
+        point_rows = [(r0 - n_dyn, pr, point_row_functions(
+            pr.function, self.ode.key, self.compiled and len(pr.points) >= POINT_ROWS_COMPILED_FROM))
+                      for r0, pr in terms.point_rows]
+        generic = None
+        if point_rows:  # the other constraint goals' rows, apart
+            firsts = {r0 for r0, _ in terms.point_rows}
+            parts = [(v, idx - n_dyn) for v, (_, idx) in zip(terms.rows, terms.groups) if not (idx.size and idx[0] in firsts)]
+            generic = (ca.vertcat(*[v for v, _ in parts]) if parts else ca.MX(0, 1),
+                       np.concatenate([i for _, i in parts]).astype(int) if parts else np.zeros(0, int))
+        jac_g, hess_lag = assemble(self.layout, w, P, g, gg, J, ca.sparsify(K), n_dyn, rows_per_stage, jac_fn, hess_fn,
+                                   Xm=Xm, U=U, point_rows=point_rows, generic=generic)
         g, jac_g, hess_lag = self._stage_order(w, P, g, gg, n_dyn, rows_per_stage, jac_g, hess_lag)
         self.nlp = {"x": w, "p": P, "f": J, "g": g}
         self.solver = solver_function(self.solver_name, self.nlp, jac_g=jac_g, hess_lag=hess_lag, ipopt=self.ipopt,

@@ -83,19 +83,11 @@ def check(spec, where: str) -> None:
 
 
 def floor_throughout(k: float):
-    """lambda_min(K_q) >= k at every mesh point (a :class:`~armocp.ocp.goals.JointStiffness`
-    evaluated at each), as one goal whose rows follow the mesh when the problem is remeshed."""
+    """lambda_min(K_q) >= k at every mesh point (:class:`~armocp.ocp.goals.JointStiffness`
+    at every mesh point: its rows follow the mesh when the problem is remeshed)."""
     from ..ocp import goals as G
 
-    class FloorThroughout(G.Goal):
-        unit = "N m/rad"
-
-        def quantity(self, pts):
-            import casadi as ca
-
-            return ca.vertcat(*[G.JointStiffness(at=float(t)).quantity(pts) for t in pts.t])
-
-    return FloorThroughout(bounds=(k, None), name="stiffness floor throughout")
+    return G.JointStiffness(at="every", bounds=(k, None), name="stiffness floor throughout")
 
 
 def solve_levels(spec, *, progress: bool = True) -> dict:
