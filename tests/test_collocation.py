@@ -281,8 +281,9 @@ def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective
 
 @pytest.mark.parametrize("compiled", [pytest.param(True, marks=pytest.mark.heavy), False])
 def test_stiffness_goals_derivatives_equal_casadi_ad_of_the_nlp(arm, posture_B, compiled, monkeypatch):
-    """Stiffness goals are point functions: their Jacobian and Hessian are taken at one mesh
-    point and mapped (compiled or in the virtual machine), the given X_0's entries left out;
+    """Stiffness goals and output bands are point functions: their Jacobian and Hessian are
+    taken at one mesh point and mapped (compiled or in the virtual machine), the given X_0's
+    entries left out;
     CasADi's AD of the whole NLP graph (through the static stiffness calls) is the reference,
     at a random point and random multipliers, with other goal rows beside them."""
     import casadi as ca
@@ -296,7 +297,8 @@ def test_stiffness_goals_derivatives_equal_casadi_ad_of_the_nlp(arm, posture_B, 
     x0 = arm.steady_state(posture_B.q + np.radians([2.0, -2.0]), alpha, 0.3, 0.3)
     goals = [G.Effort(), G.JointTarget({"shoulder.q": posture_B.q[0], "elbow.q": posture_B.q[1]}), G.AtRest(),
              G.JointStiffness(at="every", bounds=(1.0, None)),
-             G.EndpointStiffness(direction=(1.0, 0.5), bounds=(10.0, None))]
+             G.EndpointStiffness(direction=(1.0, 0.5), bounds=(10.0, None)),
+             G.OutputBand("BS.F", (0.0, 500.0), over=(0.0, 0.3)), G.OutputBand("hand.x", (0.0, 1.0), at=0.2)]
     prob = ocp.ArmProblem(arm, 0.3, 3, goals, start=x0).build()
     assert dict(prob.row_groups)["joint stiffness"].size == 4       # mesh points 0..3
     rng = np.random.default_rng(11)
@@ -314,7 +316,7 @@ def test_stiffness_goals_derivatives_equal_casadi_ad_of_the_nlp(arm, posture_B, 
     J_ref, H_ref = (ca.densify(m).full() for m in ref(w, p))
     _, J = prob.solver.get_function("nlp_jac_g")(w, p)
     H = prob.solver.get_function("nlp_hess_l")(w, p, lam_f, lam_g)
-    rows = np.concatenate([dict(prob.row_groups)[n] for n in ("joint stiffness", "end-point stiffness")])
+    rows = np.concatenate([dict(prob.row_groups)[n] for n in ("joint stiffness", "end-point stiffness", "BS.F band")])
     assert np.abs(H_ref).max() > 1.0 and np.abs(J_ref[rows]).max() > 0     # not a comparison of zeros
     for mine, want in ((ca.densify(J).full(), J_ref), (ca.densify(H).full(), H_ref)):
         np.testing.assert_allclose(mine, want, rtol=0, atol=1e-10 * np.abs(want).max())

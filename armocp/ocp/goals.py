@@ -285,9 +285,30 @@ class OutputBand(Goal):
             raise ParameterError(f"{self.name}: give at= (a time) or over= (t0, t1), not both or neither")
         self.signal, self.at, self.over = signal, at, over
 
+    def row(self, value):
+        """The constraint row of a signal value (here the value itself)."""
+        return value
+
+    def _ks(self, pts):
+        return [pts.k_at(self.at)] if self.at is not None else pts.ks_over(self.over)
+
     def quantity(self, pts):
-        ks = [pts.k_at(self.at)] if self.at is not None else pts.ks_over(self.over)
-        return ca.vertcat(*[pts.signal(self.signal, k) for k in ks])
+        return ca.vertcat(*[self.row(pts.signal(self.signal, k)) for k in self._ks(pts)])
+
+    def point_rows(self, pts):
+        """An output's band (e.g. an afferent rate at every mesh point) as a point function of
+        the state and the controls of the interval starting there (as :meth:`Points.y`)."""
+        ode = pts.ode
+        if ode.kind(self.signal) != "output":
+            return None     # a state or control: linear rows, nothing to gain
+        x, u = ca.SX.sym("x", ode.nx), ca.SX.sym("u", ode.nu)
+        try:
+            y = ode.outputs(x, u)[ode.y_names.index(self.signal)]
+        except (RuntimeError, NotImplementedError):  # outputs that take no SX arguments
+            return None
+        name = "point_output_" + "".join(c if c.isalnum() else "_" for c in self.signal)
+        fn = ca.Function(name, [x, u], [self.row(y)], {"cse": True})
+        return PointRows(fn, [(k, min(k, pts.N - 1)) for k in self._ks(pts)])
 
 
 class OutputTracking(Goal):

@@ -113,8 +113,8 @@ class ScaledBand(G.OutputBand):
         super().__init__(signal, tuple(None if b is None else b / scale for b in bounds), over=over, name=name)
         self.scale = float(scale)
 
-    def quantity(self, pts):
-        return super().quantity(pts) / self.scale
+    def row(self, value):
+        return value / self.scale
 
 
 def gamma_names(arm) -> list:
