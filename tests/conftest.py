@@ -30,9 +30,8 @@ def _writable_compile_cache(tmp_path_factory):
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: runs an optimisation or a C compiler (tens of seconds); "
                                        "deselect with -m 'not slow'")
-    config.addinivalue_line("markers", "heavy: a study's claim on a reduced problem that takes minutes (several "
-                                       "optimisations); left out of the default run to keep it short, run "
-                                       "with -m heavy")
+    config.addinivalue_line("markers", "heavy: takes minutes (a large compilation); left out of the default run "
+                                       "to keep it short, run with -m heavy")
 
 
 @pytest.fixture(scope="session")

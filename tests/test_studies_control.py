@@ -128,9 +128,9 @@ def test_optimal_gamma_keeps_the_band(fusimotor_case):
 
 
 @pytest.mark.xfail(run=False, reason="the shipped fusimotor study (problems/study_fusimotor.toml, 50 intervals) was not "
-                   "seen to finish: the direct solve on 50 intervals from the plain reach ran > 9 min of CPU without "
-                   "ending, the staged refinement 10 -> 50 > 8 min of wall time on a quiet machine; solved on 10 "
-                   "intervals (the tests above)")
+                   "seen to finish: the refinement 10 -> 50 ran > 16 min on a quiet machine; IPOPT's log shows the "
+                   "dual infeasibility growing to 1e7-1e8 with the Hessian regularised by 1e8-1e9 and the constraint "
+                   "violation stuck near 1e-2 (43 iterations, ~5 s each); solved on 10 intervals (the tests above)")
 def test_shipped_fusimotor_study_at_50_intervals(tmp_path):
     from armocp.studies import run_study
 

@@ -89,7 +89,6 @@ def _run(tmp_path, text, name):
 
 
 @pytest.mark.slow
-@pytest.mark.heavy
 def test_stiffness_at_arrival_is_met_by_the_resimulated_arm_and_costs_effort(tmp_path):
     """A reduced reach (from A halfway towards B in 0.5 s, 40 intervals; the plain reach and
     one floor at 80 % of the capacity): each plan re-simulated by CVODES within 1 mm, the
@@ -110,7 +109,6 @@ def test_stiffness_at_arrival_is_met_by_the_resimulated_arm_and_costs_effort(tmp
 
 
 @pytest.mark.slow
-@pytest.mark.heavy
 def test_hold_with_a_stiffness_floor_meets_it_at_every_mesh_point_and_costs_effort(tmp_path):
     """A reduced hold (20 intervals; floors 20 % and 80 % of the capacity at B; least drive
     beyond the floor's static pattern): the floor met at every mesh point of the plan and of
