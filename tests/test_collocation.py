@@ -247,6 +247,21 @@ def test_every_constraint_row_depends_on_the_variables(arm, scheme):
         np.testing.assert_array_equal(X[:, 0], x0)
 
 
+def _assembled_and_whole_graph_derivatives(prob, w, p, lam_f, lam_g):
+    """g and the dense Jacobian and Hessian IPOPT gets from the problem, and CasADi's AD of
+    the whole NLP graph at the same point (the reference)."""
+    import casadi as ca
+
+    nlp = prob.nlp
+    ref = ca.Function("ref", [nlp["x"], nlp["p"]],
+                      [ca.jacobian(nlp["g"], nlp["x"]),
+                       ca.triu(ca.hessian(lam_f * nlp["f"] + ca.dot(ca.DM(lam_g), nlp["g"]), nlp["x"])[0])])
+    J_ref, H_ref = (ca.densify(m).full() for m in ref(w, p))
+    g, J = prob.solver.get_function("nlp_jac_g")(w, p)
+    H = prob.solver.get_function("nlp_hess_l")(w, p, lam_f, lam_g)
+    return g, ca.densify(J).full(), ca.densify(H).full(), J_ref, H_ref
+
+
 @pytest.mark.parametrize("scheme, objective, compiled", [("radau", "effort", True), ("radau", "effort", False),
                                                           ("legendre", "deviation", True)])
 def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective, compiled):
@@ -255,8 +270,6 @@ def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective
     columns, constant mesh algebra), evaluated by CasADi's virtual machine or compiled to C;
     CasADi's own AD of the whole MX graph of the NLP is the independent reference.  At a
     random point inside the bounds, random multipliers."""
-    import casadi as ca
-
     c = co.Collocation(arm, 4, 0.3, scheme=scheme, objective=objective, compiled=compiled)
     assert c.compiled == compiled
     rng = np.random.default_rng(7)
@@ -266,15 +279,9 @@ def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective
     p = np.concatenate([c.reduce(arm.steady_state(np.radians([50.0, 70.0]), np.full(6, 0.2), 0.3, 0.3)),
                         np.radians([40.0, 80.0]), [0.1, -0.2], rng.uniform(0, 1, c.nm)])
     lam_g, lam_f = rng.normal(size=c.ng), 0.7
-    nlp = c.nlp
-    ref = ca.Function("ref", [nlp["x"], nlp["p"]],
-                      [ca.jacobian(nlp["g"], nlp["x"]),
-                       ca.triu(ca.hessian(lam_f * nlp["f"] + ca.dot(ca.DM(lam_g), nlp["g"]), nlp["x"])[0])])
-    J_ref, H_ref = (ca.densify(m).full() for m in ref(w, p))
-    g, J = c.solver.get_function("nlp_jac_g")(w, p)
-    H = c.solver.get_function("nlp_hess_l")(w, p, lam_f, lam_g)
+    g, J, H, J_ref, H_ref = _assembled_and_whole_graph_derivatives(c, w, p, lam_f, lam_g)
     np.testing.assert_allclose(np.asarray(g).ravel(), np.asarray(c._g(w, p)).ravel(), rtol=0, atol=1e-12)
-    for mine, want in ((ca.densify(J).full(), J_ref), (ca.densify(H).full(), H_ref)):
+    for mine, want in ((J, J_ref), (H, H_ref)):
         assert np.abs(want).max() > 1.0            # not a comparison of zeros
         np.testing.assert_allclose(mine, want, rtol=0, atol=1e-12 * np.abs(want).max())
 
@@ -286,8 +293,6 @@ def test_stiffness_goals_derivatives_equal_casadi_ad_of_the_nlp(arm, posture_B, 
     entries left out;
     CasADi's AD of the whole NLP graph (through the static stiffness calls) is the reference,
     at a random point and random multipliers, with other goal rows beside them."""
-    import casadi as ca
-
     from armocp.ocp import transcription
 
     # compiled (a minute's compilation once per machine, hence heavy) or the virtual machine
@@ -308,17 +313,10 @@ def test_stiffness_goals_derivatives_equal_casadi_ad_of_the_nlp(arm, posture_B, 
                           np.tile(alpha[:, None], (1, 3)))
     w = np.clip(w0 * rng.uniform(0.97, 1.03, prob.nw), lo, hi)
     lam_g, lam_f = rng.normal(size=prob.ng), 0.7
-    nlp = prob.nlp
-    p = np.zeros(nlp["p"].numel())
-    ref = ca.Function("ref", [nlp["x"], nlp["p"]],
-                      [ca.jacobian(nlp["g"], nlp["x"]),
-                       ca.triu(ca.hessian(lam_f * nlp["f"] + ca.dot(ca.DM(lam_g), nlp["g"]), nlp["x"])[0])])
-    J_ref, H_ref = (ca.densify(m).full() for m in ref(w, p))
-    _, J = prob.solver.get_function("nlp_jac_g")(w, p)
-    H = prob.solver.get_function("nlp_hess_l")(w, p, lam_f, lam_g)
+    _, J, H, J_ref, H_ref = _assembled_and_whole_graph_derivatives(prob, w, np.zeros(prob.nlp["p"].numel()), lam_f, lam_g)
     rows = np.concatenate([dict(prob.row_groups)[n] for n in ("joint stiffness", "end-point stiffness", "BS.F band")])
     assert np.abs(H_ref).max() > 1.0 and np.abs(J_ref[rows]).max() > 0     # not a comparison of zeros
-    for mine, want in ((ca.densify(J).full(), J_ref), (ca.densify(H).full(), H_ref)):
+    for mine, want in ((J, J_ref), (H, H_ref)):
         np.testing.assert_allclose(mine, want, rtol=0, atol=1e-10 * np.abs(want).max())
 
 

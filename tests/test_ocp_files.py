@@ -87,6 +87,19 @@ def test_infeasible_problem_names_ipopt_status_and_the_goal(tmp_path, capsys):
     assert (tmp_path / "out" / "solution_partial.json").exists()
 
 
+def test_a_stiffness_floor_at_every_mesh_point_reads_from_a_file(tmp_path):
+    from armocp.ocp import goals as G
+    from armocp.ocp.files import build
+
+    text = GOOD + '[[goal]]\ntype = "joint_stiffness"\nat = "every"\nmin = 2.0\nname = "floor"\n'
+    path = _write(tmp_path, text)
+    _, prob, _, _ = build(read_ocp(path), str(path))
+    floor = [g for g in prob.goals if g.name == "floor"]
+    assert len(floor) == 1 and isinstance(floor[0], G.JointStiffness) and floor[0].at == "every"
+    with pytest.raises(ModelFileError, match=r"at"):
+        read_ocp(_write(tmp_path, text.replace('at = "every"', 'at = "always"')))
+
+
 def test_shipped_hold_with_a_stiffness_floor(tmp_path, capsys):
     """problems/ocp_hold_stiff.toml: back at B at rest at T with lambda_min(K_q) >= 4 N m/rad;
     a progress line per stage; the .sto reads back with the CSV's columns and values."""

@@ -29,6 +29,8 @@ from . import goals as G
 __all__ = ["OCPFile", "read_ocp", "build", "run_ocp"]
 
 At = Union[Literal["initial", "final"], float]
+#: a stiffness goal's time: also "every" (one row per mesh point)
+StiffnessAt = Union[Literal["initial", "final", "every"], float]
 
 
 class ArmTable(schema.Strict):
@@ -147,7 +149,7 @@ class PeriodicGoal(_Goal):
 
 class JointStiffnessGoal(_Goal):
     type: Literal["joint_stiffness"]
-    at: At = "final"
+    at: StiffnessAt = "final"
     direction: list[float] | None = Field(None, min_length=2, max_length=2)
     min: float | None = None
     max: float | None = None
@@ -156,7 +158,7 @@ class JointStiffnessGoal(_Goal):
 
 class EndpointStiffnessGoal(_Goal):
     type: Literal["endpoint_stiffness"]
-    at: At = "final"
+    at: StiffnessAt = "final"
     direction: list[float] | None = Field(None, min_length=2, max_length=2)
     measure: Literal["area", "minor"] | None = None
     min: float | None = None
