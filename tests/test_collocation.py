@@ -288,9 +288,9 @@ def test_assembled_derivatives_equal_casadi_ad_of_the_nlp(arm, scheme, objective
 
 @pytest.mark.parametrize("compiled", [pytest.param(True, marks=pytest.mark.heavy), False])
 def test_stiffness_goals_derivatives_equal_casadi_ad_of_the_nlp(arm, posture_B, compiled, monkeypatch):
-    """Stiffness goals and output bands are point functions: their Jacobian and Hessian are
-    taken at one mesh point and mapped (compiled or in the virtual machine), the given X_0's
-    entries left out;
+    """Stiffness goals and output bands repeated over mesh points are point functions: their
+    Jacobian and Hessian are taken at one mesh point and mapped (compiled or in the virtual
+    machine), the given X_0's entries left out; at one point they stay on the graph's AD;
     CasADi's AD of the whole NLP graph (through the static stiffness calls) is the reference,
     at a random point and random multipliers, with other goal rows beside them."""
     from armocp.ocp import transcription

@@ -393,12 +393,15 @@ class DynamicProblem:
         self.lbw, self.ubw = lbw, ubw
         t0 = time.perf_counter()
         (jac_fn, hess_fn), self.compiled = point_functions(self.ode, self.compiled)
+        # a goal repeated over mesh points is mapped; at one point, taking its derivatives in SX
+        # (seconds for a stiffness) costs more than it saves over the graph's
+        mapped = [(r0, pr) for r0, pr in terms.point_rows if len(pr.points) > 1]
         point_rows = [(r0 - n_dyn, pr, point_row_functions(
             pr.function, self.ode.key, self.compiled and len(pr.points) >= POINT_ROWS_COMPILED_FROM))
-                      for r0, pr in terms.point_rows]
+                      for r0, pr in mapped]
         generic = None
         if point_rows:  # the other constraint goals' rows, apart
-            firsts = {r0 for r0, _ in terms.point_rows}
+            firsts = {r0 for r0, _ in mapped}
             parts = [(v, idx - n_dyn) for v, (_, idx) in zip(terms.rows, terms.groups) if not (idx.size and idx[0] in firsts)]
             generic = (ca.vertcat(*[v for v, _ in parts]) if parts else ca.MX(0, 1),
                        np.concatenate([i for _, i in parts]).astype(int) if parts else np.zeros(0, int))
