@@ -9,8 +9,8 @@ where several land on one entry: the d points' control-control blocks).  The mes
 constant matrix; the goals' rows and the objective are differentiated by CasADi (constant
 results evaluated once), except goals that are one function of a mesh point repeated over
 points (:class:`~armocp.ocp.goals.PointRows`, e.g. a stiffness floor at every mesh point),
-whose derivatives are taken at one point and mapped like the dynamics'.  Equal to CasADi's AD of the whole NLP (tested), at a fraction of
-its cost (measurements: ``docs/performance.md``).
+whose derivatives are taken at one point and mapped like the dynamics'.  Equal to CasADi's
+AD of the whole NLP (tested), at a fraction of its cost (measurements: ``docs/performance.md``).
 """
 
 from __future__ import annotations
