@@ -81,16 +81,22 @@ class Goal:
         return f"{type(self).__name__}({self.name!r}, {role})"
 
 
-@dataclass
 class PointRows:
     """A goal's rows as one function of a mesh point: row block i is ``function(x_k, u_j)``
     for ``points[i] = (k, j)`` (mesh point k, the controls of interval j).  The transcription
     differentiates the function once, at one point, and maps its derivatives over the points,
     as it does the dynamics (:mod:`armocp.ocp.derivatives`), instead of differentiating every
-    row through the NLP's expression graph."""
+    row through the NLP's expression graph.  ``make()`` builds the function (SX, of the ODE's
+    x and u), on first use: a goal at one point stays on the graph and never needs it."""
 
-    function: ca.Function
-    points: list
+    def __init__(self, points, make):
+        self.points, self._make, self._function = list(points), make, None
+
+    @property
+    def function(self) -> ca.Function:
+        if self._function is None:
+            self._function = self._make()
+        return self._function
 
 
 @dataclass
@@ -299,16 +305,16 @@ class OutputBand(Goal):
         """An output's band (e.g. an afferent rate at every mesh point) as a point function of
         the state and the controls of the interval starting there (as :meth:`Points.y`)."""
         ode = pts.ode
-        if ode.kind(self.signal) != "output":
-            return None     # a state or control: linear rows, nothing to gain
-        x, u = ca.SX.sym("x", ode.nx), ca.SX.sym("u", ode.nu)
-        try:
+        if ode.kind(self.signal) != "output" or not ode.outputs.is_a("SXFunction"):
+            return None     # a state or control (linear rows, nothing to gain), or outputs not in SX
+
+        def make():
+            x, u = ca.SX.sym("x", ode.nx), ca.SX.sym("u", ode.nu)
             y = ode.outputs(x, u)[ode.y_names.index(self.signal)]
-        except (RuntimeError, NotImplementedError):  # outputs that take no SX arguments
-            return None
-        name = "point_output_" + "".join(c if c.isalnum() else "_" for c in self.signal)
-        fn = ca.Function(name, [x, u], [self.row(y)], {"cse": True})
-        return PointRows(fn, [(k, min(k, pts.N - 1)) for k in self._ks(pts)])
+            name = "point_output_" + "".join(c if c.isalnum() else "_" for c in self.signal)
+            return ca.Function(name, [x, u], [self.row(y)], {"cse": True})
+
+        return PointRows([(k, min(k, pts.N - 1)) for k in self._ks(pts)], make)
 
 
 class OutputTracking(Goal):
@@ -414,10 +420,13 @@ class _StiffnessGoal(Goal):
 
     def point_rows(self, pts):
         ode = pts.ode
-        x, u = ca.SX.sym("x", ode.nx), ca.SX.sym("u", ode.nu)
-        fn = ca.Function("point_" + type(self).__name__.lower(), [x, u],
-                         [self.of(*_static_args(ode, x, u))], {"cse": True})
-        return PointRows(fn, _stiffness_points(pts, self.at))
+
+        def make():
+            x, u = ca.SX.sym("x", ode.nx), ca.SX.sym("u", ode.nu)
+            return ca.Function("point_" + type(self).__name__.lower(), [x, u],
+                               [self.of(*_static_args(ode, x, u))], {"cse": True})
+
+        return PointRows(_stiffness_points(pts, self.at), make)
 
 
 def _lambda_min(K):
