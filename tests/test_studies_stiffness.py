@@ -128,3 +128,24 @@ def test_hold_with_a_stiffness_floor_meets_it_at_every_mesh_point_and_costs_effo
     assert high["corrective_drive_s"] < low["corrective_drive_s"]
     assert high["rms_deviation_deg"] < low["rms_deviation_deg"]
     assert code == 0 and all(summary["checks"].values())
+
+
+def test_a_hold_level_warm_started_from_the_level_below_reaches_the_staged_solve_s_optimum(tmp_path):
+    """The floor of 80 % of the capacity on 10 intervals, solved once warm-started from the
+    20 % level's plan and once on its own (5 intervals first, then refined): the same plan."""
+    from armocp.studies import hold_floor
+
+    spec = read_study(_write(tmp_path, 'kind = "study"\nstudy = "hold_floor"\n[hold]\nq_deg = { shoulder = 50.0, '
+                             'elbow = 70.0 }\nperturbation_deg = { shoulder = 2.0, elbow = -2.0 }\nN = 10\ncoarse = 5\n'
+                             '[levels]\nfractions = [0.2, 0.8]\n'))
+    result = hold_floor.solve_levels(spec, progress=False)
+    level = result["levels"][1]
+    target = {f"{j}.q": float(v) for j, v in zip(result["arm"].joints, result["q"])}
+    alpha = np.clip(level["static"].alpha, 0, 1)
+    goals = hold_floor.hold_goals(target, level["k"], alpha, spec.hold.objective)
+    _, staged = hold_floor.solve_level(result["arm"], goals, level["start"], alpha, spec.hold, None)
+    warm = level["solution"]
+    assert [s["N"] for s in warm.stages] == [10] and [s["N"] for s in staged.stages] == [5, 10]
+    assert warm.success and staged.success
+    assert warm.objective == pytest.approx(staged.objective, rel=1e-5)
+    assert np.abs(warm.alpha - staged.alpha).max() < 1e-3

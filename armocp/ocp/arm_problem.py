@@ -224,6 +224,20 @@ class ArmProblem(DynamicProblem):
         X, Z = self._run(np.asarray(x0, float).ravel(), [(0.0, u)])
         return self.pack(X, Z, np.tile(u[:, None], (1, self.N)))
 
+    def guess_controls(self, x0, U) -> np.ndarray:
+        """A guess that satisfies the dynamics: the arm simulated from ``x0`` under the
+        piecewise-constant controls ``U`` (one row per interval of this mesh, the columns
+        :attr:`ode.u_names <armocp.ocp.ode.ArmODE.u_names>`), sampled at every mesh and
+        collocation point."""
+        U = np.asarray(U, float)
+        if U.shape != (self.N, len(self.ode.u_names)):
+            raise ParameterError(f"controls of shape {U.shape}; expected ({self.N}, {len(self.ode.u_names)}): "
+                                 f"one row per interval, one column per control")
+        U = np.clip(U, self.u_lower, self.u_upper)
+        starts = self.times()[0][:-1] * (self.T_guess or 1.0)  # in s (a free time's guess: T_guess)
+        X, Z = self._run(np.asarray(x0, float).ravel(), list(zip(starts, U)))
+        return self.pack(X, Z, U.T)
+
     def _check_same(self, sol):
         if not (isinstance(sol, Solution) and getattr(sol.colloc, "arm", None) is self.arm
                 and abs(sol.colloc.T - self.T) <= 1e-12 and sol.colloc.ode is self.ode):

@@ -148,12 +148,7 @@ def guess_from_drives(prob, alpha, gamma: float) -> np.ndarray:
     arm = prob.arm
     U = np.array([[alpha[k, arm.muscles.index(n.split(".", 1)[1])] if n.startswith("alpha.") else gamma
                    for n in prob.ode.u_names] for k in range(prob.N)])
-    tm, tz = prob.times()
-    grid = np.unique(np.round(np.concatenate([tm, tz]), 12))
-    sim = prob.simulate_drives(prob.x0, list(zip(tm[:-1], U)), grid)
-    xs = np.asarray(sim.x)[:, prob.idx].T
-    at = lambda ts: xs[:, np.searchsorted(grid, np.round(ts, 12))]  # noqa: E731  (ts in grid)
-    return prob.pack(at(tm), at(tz), U.T)
+    return prob.guess_controls(prob.x0, U)
 
 
 def solve_fusimotor(arm, start, target, plain, *, band_muscles, band, gamma_weight: float, gamma_fixed: float,

@@ -90,10 +90,49 @@ def floor_throughout(k: float):
     return G.JointStiffness(at="every", bounds=(k, None), name="stiffness floor throughout")
 
 
+def hold_goals(target: dict, k: float, alpha, objective: str) -> list:
+    """The hold's goals: the objective (least effort, or least drive beyond the static
+    pattern ``alpha``), back at ``target`` (joint angles, rad) at rest at T, the floor k."""
+    from ..ocp import goals as G
+
+    cost = G.Effort() if objective == "effort" else G.Deviation(alpha)
+    return [cost, G.JointTarget(target), G.AtRest(), floor_throughout(k)]
+
+
+def solve_level(arm, goals, x_start, alpha, hold, previous):
+    """One level's hold: warm-started from the previous level's plan when there is one (its
+    drive beyond its static pattern added to this level's pattern and re-simulated from this
+    level's start, its multipliers, IPOPT's warm-start options :data:`REFINE_IPOPT
+    <armocp.ocp.recipes.REFINE_IPOPT>`), else (or if that solve fails) solved on
+    ``hold.coarse`` intervals first from the static pattern and refined.  The neighbouring
+    level's plan is close: from it IPOPT needs a fraction of the iterations of the staged
+    solve (measurements: docs/performance.md).  Returns (problem, solution); the solution's
+    ``stages`` include a failed warm start."""
+    from ..errors import SolverError
+    from ..ocp import ArmProblem
+    from ..ocp.recipes import REFINE_IPOPT
+
+    failed = []
+    if previous is not None:
+        prev = previous["solution"]
+        prob = ArmProblem(arm, hold.T, hold.N, goals, start=x_start, ipopt=REFINE_IPOPT["resimulated"])
+        drive = [i for i, n in enumerate(prob.ode.u_names) if n.startswith("alpha.")]
+        U = prev.u.copy()
+        U[:, drive] += alpha - np.clip(previous["static"].alpha, 0, 1)
+        try:
+            return prob, prob.solve(w0=prob.guess_controls(prob.x0, U), lam0=(prev.lam_x, prev.lam_g))
+        except SolverError as exc:
+            failed = exc.result.stages
+    prob = ArmProblem(arm, hold.T, hold.N, goals, start=x_start)
+    sol = prob.solve_staged(guess_alpha=alpha, coarse=hold.coarse, reach=False)
+    sol.stages = failed + sol.stages
+    return prob, sol
+
+
 def solve_levels(spec, *, progress: bool = True) -> dict:
     """Per level the static pattern, the problem and its plan (module docstring)."""
     from ..arm import VirtualArm
-    from ..ocp import ArmProblem, goals as G, solve_posture, stiffness_capacity
+    from ..ocp import solve_posture, stiffness_capacity
 
     h = spec.hold
     arm = VirtualArm(spec.arm.config, smooth=spec.arm.smooth)
@@ -111,11 +150,9 @@ def solve_levels(spec, *, progress: bool = True) -> dict:
         static = solve_posture(arm, q, stiffness=k)
         alpha = np.clip(static.alpha, 0, 1)
         x_start = arm.steady_state(q + dq, alpha, static.gamma, static.gamma)
-        cost = G.Effort() if h.objective == "effort" else G.Deviation(alpha)
-        goals = [cost, G.JointTarget(target), G.AtRest(), floor_throughout(k)]
-        prob = ArmProblem(arm, h.T, h.N, goals, start=x_start)
-        sol = prob.solve_staged(guess_alpha=alpha, coarse=h.coarse, reach=False)
-        levels.append({"fraction": f, "k": k, "static": static, "problem": prob, "solution": sol,
+        prob, sol = solve_level(arm, hold_goals(target, k, alpha, h.objective), x_start, alpha, h,
+                                levels[-1] if levels else None)
+        levels.append({"fraction": f, "k": k, "static": static, "start": x_start, "problem": prob, "solution": sol,
                        "cpu_s": time.process_time() - c0})
         say(f"k = {k:.2f} N m/rad: {sol.status}, {sol.total_iterations} iterations, objective {sol.objective:.5g}")
     return {"arm": arm, "q": q, "dq": dq, "capacity": capacity, "capacity_cpu_s": time.process_time() - t0,
