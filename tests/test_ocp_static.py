@@ -107,3 +107,17 @@ def test_static_afferent_band_with_gamma_as_control(arm, posture_B):
 def test_trajectory_goals_are_refused_on_a_static_problem(arm):
     with pytest.raises(ParameterError, match="needs a trajectory"):
         StaticProblem(arm, [G.Effort(), G.Periodic()])
+
+
+def test_maximise_a_stiffness_reaches_the_capacity_of_stiffness_capacity(arm):
+    """Maximise(JointStiffness()) with the same small effort term, composed from goals, finds
+    the capacity that ocp.stiffness_capacity computes with its own problem; the pattern's
+    lambda_min(K_q) checked by armocp.stiffness."""
+    cap = ocp.stiffness_capacity(arm, Q_B)
+    s = StaticProblem(arm, [G.JointTarget(Q_B), G.Effort(weight=1e-3),
+                            G.Maximise(G.JointStiffness(), name="most")]).solve(Q_B)
+    assert s.success
+    assert -s.goals["most"] == pytest.approx(cap.k_floor, rel=1e-4)
+    assert np.linalg.eigvalsh(joint_stiffness(arm, s.q, s.alpha, s.lce_norm))[0] == pytest.approx(-s.goals["most"], rel=1e-6)
+    with pytest.raises(ParameterError, match="is not a goal"):
+        G.Maximise("joint stiffness")

@@ -88,16 +88,40 @@ def _run(tmp_path, text, name):
     return code, summary
 
 
+def test_the_directional_capacity_is_the_stiffest_pattern_along_the_direction():
+    """At B along a direction: the capacity's pattern holds B (net torque ~0) with d^T K_x d
+    equal to the capacity by finite differences of the arm's dynamics, and no static
+    pattern holding B reaches 1 % more (the static problem with that floor is infeasible)."""
+    from armocp.arm import VirtualArm
+    from armocp.errors import SolverError
+    from armocp.ocp import K_MIN, StaticProblem, goals as G
+    from armocp.studies.arm_checks import directional_capacity, fd_endpoint_stiffness
+
+    arm = VirtualArm("va6", smooth=20.0)
+    q = np.radians([50.0, 70.0])
+    d = np.array([np.cos(0.4), -np.sin(0.4)])
+    capacity, pattern, _ = directional_capacity(arm, q, d, k_min=K_MIN)
+    fd = fd_endpoint_stiffness(arm, q, pattern.alpha, h=1e-4)
+    assert np.abs(fd["tau"]).max() < 1e-6
+    assert d @ fd["Kx"] @ d == pytest.approx(capacity, rel=1e-3)
+    target = {f"{j}.q": float(v) for j, v in zip(arm.joints, q)}
+    with pytest.raises(SolverError):
+        StaticProblem(arm, [G.JointTarget(target), G.Effort(), G.JointStiffness(bounds=(K_MIN, None)),
+                            G.EndpointStiffness(direction=tuple(d), bounds=(1.01 * capacity, None))],
+                      ipopt={"max_iter": 200}).solve(q)
+
+
 @pytest.mark.slow
 def test_stiffness_at_arrival_is_met_by_the_resimulated_arm_and_costs_effort(tmp_path):
-    """A reduced reach (from A halfway towards B in 0.5 s, 40 intervals; the plain reach and
-    one floor at 80 % of the capacity): each plan re-simulated by CVODES within 1 mm, the
+    """A reduced reach (from A halfway towards B in 0.5 s; the shipped file's meshes: 50
+    intervals and one pass of local-error refinement; the plain reach and one floor at 80 % of
+    the capacity): each plan re-simulated by CVODES within 1 mm, the
     static stiffness of the re-simulated final state within 2 % of the floor, and the
     stiffer arrival costs more effort."""
     code, summary = _run(tmp_path, 'kind = "study"\nstudy = "stiffness_arrival"\n[reach]\n'
                          'start_q_deg = { shoulder = 75.0, elbow = 100.0 }\ntarget_q_deg = { shoulder = 62.0, '
-                         'elbow = 85.0 }\nT = 0.5\nN = 40\ncoarse = 8\n[levels]\nfractions = [0.0, 0.8]\n'
-                         'capacity_tolerance = 0.02\n', "stiffness_arrival")
+                         'elbow = 85.0 }\nT = 0.5\nN = 50\ncoarse = 10\n[levels]\nfractions = [0.0, 0.8]\n',
+                         "stiffness_arrival")
     plain, stiff = summary["levels"]
     assert plain["k_N_per_m"] == 0.0 and stiff["k_N_per_m"] == pytest.approx(0.8 * summary["capacity_N_per_m"])
     for row in (plain, stiff):

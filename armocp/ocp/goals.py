@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import ParameterError
 
 __all__ = ["Goal", "GoalTerms", "PointRows", "evaluate_goals", "Effort", "Deviation", "StateAt", "InitialState", "FinalState", "AtRest", "JointTarget",
-           "HandAt", "MinimumTime", "Settled", "OutputBand", "OutputTracking", "Periodic", "JointStiffness", "EndpointStiffness"]
+           "HandAt", "MinimumTime", "Settled", "OutputBand", "OutputTracking", "Periodic", "JointStiffness", "EndpointStiffness", "Maximise"]
 
 EIG_EPS = 1e-6   # N m/rad: regularisation of the closed-form smallest eigenvalue at isotropy
 
@@ -493,3 +493,22 @@ class EndpointStiffness(_StiffnessGoal):
         d = np.asarray(self.direction, float).ravel()
         d = ca.DM(d / np.linalg.norm(d))
         return ca.mtimes([d.T, Kx, d])
+
+
+class Maximise(Goal):
+    """Another goal's quantity as a reward: the cost -weight * (sum of its rows), e.g.
+    ``Maximise(EndpointStiffness(direction=(1, 0)))``, the stiffest pattern along x.  The
+    wrapped goal's own weight and bounds are not used (keep it as a second goal to bound it)."""
+
+    linear_cost = True
+
+    def __init__(self, goal: Goal, *, weight: float = 1.0, name=None):
+        if not isinstance(goal, Goal):
+            raise ParameterError(f"Maximise: {goal!r} is not a goal")
+        super().__init__(weight=weight, name=name or f"most {goal.name}")
+        self.goal = goal
+        self.unit = goal.unit
+        self.signal, self.axes = getattr(goal, "signal", None), getattr(goal, "axes", None)
+
+    def quantity(self, pts):
+        return -ca.sum1(self.goal.quantity(pts))

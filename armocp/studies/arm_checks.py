@@ -10,7 +10,6 @@ import time
 
 import numpy as np
 
-from ..errors import SolverError
 from ..stiffness import endpoint_stiffness, joint_stiffness
 
 __all__ = ["resimulate_cvodes", "state_stiffness", "fd_endpoint_stiffness", "directional_capacity", "hand_of",
@@ -76,38 +75,20 @@ def fd_endpoint_stiffness(arm, q, alpha, h: float = 1e-4) -> dict:
     return {"Kq": Kq, "J": J, "Kx": Ji.T @ Kq @ Ji, "tau": _net_torque(arm, q, alpha, model, data)}
 
 
-def directional_capacity(arm, q, direction, *, k_min: float, rel_tol: float = 0.005, hi: float = 5000.0):
+def directional_capacity(arm, q, direction, *, k_min: float):
     """The largest end-point stiffness d^T K_x d (N/m) along the unit ``direction`` that a
     static pattern alpha in [0, 1] holding the arm at q (rad) reaches with lambda_min(K_q) >=
-    ``k_min``: bisection on the feasibility of the least-effort pattern with that floor, to
-    ``rel_tol``.  Returns (capacity, its pattern (StaticSolution), record of the solves)."""
+    ``k_min``: the static problem with d^T K_x d as its reward (plus 1e-3 sum alpha^2, which
+    makes the pattern unique; as :func:`~armocp.ocp.stiffness_capacity` does for K_q).
+    Returns (capacity, its pattern (StaticSolution), record of the solve)."""
     from ..ocp import StaticProblem, goals as G
 
     target = {f"{j}.q": float(v) for j, v in zip(arm.joints, q)}
-    t0, solves = time.process_time(), 0
-
-    def feasible(k):
-        nonlocal solves
-        solves += 1
-        try:
-            return StaticProblem(arm, [G.JointTarget(target), G.Effort(), G.JointStiffness(bounds=(k_min, None)),
-                                       G.EndpointStiffness(direction=tuple(direction), bounds=(k, None))],
-                                 ipopt={"max_iter": 200}).solve(q)
-        except SolverError:
-            return None
-
-    lo, best = 0.0, feasible(0.0)
-    if best is None:
-        raise SolverError(f"no static pattern holds q = {np.degrees(q).round(2).tolist()} deg with "
-                          f"lambda_min(K_q) >= {k_min} N m/rad")
-    while hi - lo > rel_tol * max(lo, 1.0):
-        mid = 0.5 * (lo + hi)
-        s = feasible(mid)
-        if s is None:
-            hi = mid
-        else:
-            lo, best = mid, s
-    return lo, best, {"static_solves": solves, "cpu_s": time.process_time() - t0}
+    t0 = time.process_time()
+    along = G.EndpointStiffness(direction=tuple(direction), name="stiffness along the direction")
+    sol = StaticProblem(arm, [G.JointTarget(target), G.Effort(weight=1e-3), G.JointStiffness(bounds=(k_min, None)),
+                              G.Maximise(along, name="capacity")]).solve(q)
+    return -float(sol.goals["capacity"]), sol, {"iterations": sol.iterations, "cpu_s": time.process_time() - t0}
 
 
 def stage_record(sol) -> list:

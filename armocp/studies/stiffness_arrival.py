@@ -13,10 +13,14 @@ within ``floor_relative``; the effort rises with k.  Reported: effort, the alpha
 and when the antagonists co-contract, the ellipses at T, the hand's overshoot past B along
 d, and the Ia and II of the agonists and antagonists through the movement.
 
-Levels are solved from the least stiff up, each from the previous level's plan re-simulated
-(a warm start, :meth:`~armocp.ocp.arm_problem.ArmProblem.guess_resimulated`), the plain reach
-staged from the arm released towards B; a level whose optimum came out below the next less
-stiff level's (a different local optimum) has that level re-solved from it.
+Levels are solved from the stiffest down: the stiffest staged (``coarse`` intervals first,
+then N) from the arm released towards B, its mesh then refined where the local error of its
+plan is largest (``mesh_refinements`` passes of :func:`~armocp.ocp.recipes.refine_mesh`);
+each less stiff level on that mesh from the stiffer plan re-simulated
+(:meth:`~armocp.ocp.arm_problem.ArmProblem.guess_resimulated`), which meets the weaker floor
+as well, so that IPOPT starts from a plan (nearly) feasible for it and descends from its
+effort.  (Solved from the plain reach up, the less stiff levels' optima came out above the
+stiffer ones' -- different local optima; measurements: docs/performance.md.)
 """
 
 from __future__ import annotations
@@ -50,12 +54,13 @@ class ReachTable(schema.Strict):
     T: float = Field(0.8, gt=0)
     N: int = Field(50, ge=2)
     coarse: int | None = Field(10, ge=2)
+    degree: int = Field(2, ge=1, le=9)      # of the collocation polynomials (Radau)
+    mesh_refinements: int = Field(1, ge=0)  # passes of local-error refinement of the stiffest level's mesh
     hand_tolerance_m: float = Field(0.001, gt=0)
 
 
 class LevelsTable(schema.Strict):
     fractions: list[float] = Field([0.0, 0.3, 0.55, 0.8], min_length=2)
-    capacity_tolerance: float = Field(0.005, gt=0, lt=0.5)
 
 
 class CheckTable(schema.Strict):
@@ -98,7 +103,7 @@ def solve_levels(spec, *, progress: bool = True) -> dict:
     level the problem, solution and record of its solves."""
     from ..arm import VirtualArm
     from ..ocp import ArmProblem, K_MIN, StaticProblem, goals as G, solve_posture
-    from ..ocp.recipes import REFINE_IPOPT
+    from ..ocp.recipes import REFINE_IPOPT, refine_mesh
 
     r = spec.reach
     arm = VirtualArm(spec.arm.config, smooth=spec.arm.smooth)
@@ -107,34 +112,34 @@ def solve_levels(spec, *, progress: bool = True) -> dict:
     start = solve_posture(arm, qA, stiffness=r.start_stiffness)
     pA, pB = hand_of(arm, qA), hand_of(arm, qB)
     d = (pB - pA) / np.linalg.norm(pB - pA)
-    capacity, _, cap_record = directional_capacity(arm, qB, d, k_min=K_MIN, rel_tol=spec.levels.capacity_tolerance)
+    capacity, _, cap_record = directional_capacity(arm, qB, d, k_min=K_MIN)
     say = (lambda text: print(f"armocp study {NAME}: {text}", file=sys.stderr, flush=True)) if progress else (lambda t: None)
-    say(f"capacity at the target along the movement: {capacity:.1f} N/m ({cap_record['static_solves']} static solves)")
+    say(f"capacity at the target along the movement: {capacity:.1f} N/m ({cap_record['iterations']} iterations of the static problem)")
     target = {f"{j}.q": float(v) for j, v in zip(arm.joints, qB)}
-    levels = []
-    for i, f in enumerate(spec.levels.fractions):
+    fractions = spec.levels.fractions
+    levels = [None] * len(fractions)
+    stiffer = None
+    for i in range(len(fractions) - 1, -1, -1):
+        f = fractions[i]
         k = f * capacity
         t0 = time.process_time()
-        if i == 0:
+        goals = _goals(G, pB, r.hand_tolerance_m, d, k)
+        if stiffer is None:
             guess = StaticProblem(arm, [G.JointTarget(target), G.Effort(),
                                         G.JointStiffness(bounds=(max(r.guess_stiffness, K_MIN), None))]).solve(qB)
-            prob = ArmProblem(arm, r.T, r.N, _goals(G, pB, r.hand_tolerance_m, d, k), start=start)
+            prob = ArmProblem(arm, r.T, r.N, goals, start=start, degree=r.degree)
             sol = prob.solve_staged(guess_alpha=guess.alpha, coarse=r.coarse)
+            for _ in range(r.mesh_refinements):
+                prob, sol = refine_mesh(sol)
         else:
-            prob = ArmProblem(arm, r.T, r.N, _goals(G, pB, r.hand_tolerance_m, d, k), start=start,
-                              ipopt=REFINE_IPOPT["resimulated"])
-            sol = prob.solve(w0=prob.guess_resimulated(levels[-1]["solution"]))
-        levels.append({"fraction": f, "k": k, "problem": prob, "solution": sol, "cpu_s": time.process_time() - t0,
-                       "warm_started_from": None if i == 0 else spec.levels.fractions[i - 1]})
-        say(f"k = {k:.1f} N/m: {sol.status}, {sol.total_iterations} iterations, effort {sol.objective:.5g}")
-    for i in range(len(levels) - 2, -1, -1):  # a stiffer level below a less stiff one: re-solve the latter from it
-        lo, hi = levels[i], levels[i + 1]
-        if hi["solution"].objective < lo["solution"].objective:
-            t0 = time.process_time()
-            sol = lo["problem"].solve(w0=lo["problem"].guess_resimulated(hi["solution"]))
-            if sol.objective < lo["solution"].objective:
-                lo.update(solution=sol, warm_started_from=hi["fraction"], cpu_s=lo["cpu_s"] + time.process_time() - t0)
-                say(f"k = {lo['k']:.1f} N/m re-solved from the stiffer plan: effort {sol.objective:.5g}")
+            prob = ArmProblem(arm, r.T, stiffer["problem"].N, goals, start=start, degree=r.degree,
+                              mesh=stiffer["problem"].interval_lengths(), ipopt=REFINE_IPOPT["resimulated"])
+            sol = prob.solve(w0=prob.guess_resimulated(stiffer["solution"]))
+        levels[i] = stiffer = {"fraction": f, "k": k, "problem": prob, "solution": sol,
+                               "cpu_s": time.process_time() - t0,
+                               "warm_started_from": None if i == len(fractions) - 1 else fractions[i + 1]}
+        say(f"k = {k:.1f} N/m: {sol.status}, {sol.total_iterations} iterations on {prob.N} intervals, "
+            f"effort {sol.objective:.5g}")
     ag, an = agonists(arm, qA, qB)
     return {"arm": arm, "agonists": ag, "antagonists": an, "start": start, "hand_start": pA, "hand_target": pB, "direction": d, "capacity": capacity,
             "capacity_record": cap_record, "levels": levels}
@@ -218,7 +223,7 @@ def run(spec, out_dir: Path, *, progress: bool = True) -> dict:
                "hand_target_m": result["hand_target"].tolist(), "capacity_N_per_m": result["capacity"],
                "capacity_solves": result["capacity_record"], "levels": ev["rows"], "checks": ev["checks"],
                "claim_holds": all(ev["checks"].values()), "wall_s": time.perf_counter() - t0,
-               "solves": [{"name": "capacity (static bisection)", "iterations": None,
+               "solves": [{"name": "capacity (static problem)", "iterations": result["capacity_record"]["iterations"],
                            "time_s": None, "cpu_s": result["capacity_record"]["cpu_s"]}]
                + [{"name": f"k = {r['k_N_per_m']:.1f} N/m", "iterations": r["iterations"], "time_s": r["ipopt_s"],
                    "cpu_s": r["cpu_s"]} for r in ev["rows"]]}
