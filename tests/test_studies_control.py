@@ -127,10 +127,11 @@ def test_optimal_gamma_keeps_the_band(fusimotor_case):
     assert np.all(s.u >= -1e-8) and np.all(s.u <= 1 + 1e-8)
 
 
-@pytest.mark.xfail(run=False, reason="the shipped fusimotor study (problems/study_fusimotor.toml, 50 intervals) was not "
-                   "seen to finish: the refinement 10 -> 50 ran > 16 min on a quiet machine; IPOPT's log shows the "
-                   "dual infeasibility growing to 1e7-1e8 with the Hessian regularised by 1e8-1e9 and the constraint "
-                   "violation stuck near 1e-2 (43 iterations, ~5 s each); solved on 10 intervals (the tests above)")
+@pytest.mark.xfail(run=False, reason="the shipped fusimotor study (problems/study_fusimotor.toml, 50 intervals) does "
+                   "not converge: IPOPT's dual infeasibility grows to 1e7-1e9 with the Hessian regularised by 1e8-1e12 "
+                   "and the constraint violation stuck at 5e-3-1e-2, also with the drives fixed at the plain reach's "
+                   "(gamma alone free) and with cheap iterations (METIS ordering); solved on 10 intervals (the tests "
+                   "above)")
 def test_shipped_fusimotor_study_at_50_intervals(tmp_path):
     from armocp.studies import run_study
 
