@@ -227,8 +227,7 @@ class ArmProblem(DynamicProblem):
     def guess_controls(self, x0, U) -> np.ndarray:
         """A guess that satisfies the dynamics: the arm simulated from ``x0`` under the
         piecewise-constant controls ``U`` (one row per interval of this mesh, the columns
-        :attr:`ode.u_names <armocp.ocp.ode.ArmODE.u_names>`), sampled at every mesh and
-        collocation point."""
+        ``ode.u_names``), sampled at every mesh and collocation point."""
         U = np.asarray(U, float)
         if U.shape != (self.N, len(self.ode.u_names)):
             raise ParameterError(f"controls of shape {U.shape}; expected ({self.N}, {len(self.ode.u_names)}): "
