@@ -66,9 +66,13 @@ def draw_stiffness_arrival(summary: dict, traces: dict, path: Path) -> Path:
     ax[0, 1].set(xlabel="stiffness floor at T along the movement, k (N/m)", ylabel="effort (s)",
                  title=f"effort against the floor (capacity {summary['capacity_N_per_m']:.0f} N/m)")
     tw = ax[0, 1].twinx()
-    tw.plot(ks, [1e3 * r["overshoot_m"] for r in rows], "s--", color="C3", label="overshoot past B along d (mm)")
-    tw.set_ylabel("overshoot past B along d (mm)", color="C3")
+    over_mm = [1e3 * r["overshoot_m"] for r in rows]
+    tw.plot(ks, over_mm, "s--", color="C3", label="overshoot past B along d (mm)")
+    tw.set_ylabel("overshoot past B along d (mm; < 0: short of B)", color="C3")
     tw.ticklabel_format(axis="y", **tw_format)
+    mid = 0.5 * (max(over_mm) + min(over_mm))   # at least +-0.5 mm shown: equal overshoots read as equal
+    half = max(0.5, 0.6 * (max(over_mm) - min(over_mm)))
+    tw.set_ylim(mid - half, mid + half)
     ax[0, 1].legend(loc="upper left", fontsize=8)
     lim = 1.1 * kmax
     ax[0, 2].plot([0, lim * d[1]], [0, lim * d[0]], "k-", lw=0.6)
