@@ -132,3 +132,31 @@ def test_shipped_reach_to_a_hand_target_stiff_at_arrival(tmp_path):
     assert goals["end-point stiffness"]["value"] >= 150.0 - 1e-6
     header, labels, table = _sto(out / "solution.sto")
     assert np.abs(table[-1, [labels.index("shoulder.qdot"), labels.index("elbow.qdot")]]).max() < 1e-8
+
+
+def test_a_stiffness_reward_from_a_file_stiffens_the_hold(tmp_path):
+    """The hold of GOOD with lambda_min(K_q) at T as a reward (maximise = 0.01): the plan ends
+    stiffer than the plain hold's, by the static stiffness of its final state
+    (armocp.stiffness); a reward with a bound as well is refused."""
+    from armocp.ocp import goals as G
+    from armocp.ocp.files import build
+    from armocp.stiffness import joint_stiffness
+
+    def final_lambda_min(text):
+        path = _write(tmp_path, text)
+        arm, prob, _, guess = build(read_ocp(path), str(path))
+        sol = prob.solve(w0=guess(prob))
+        assert sol.success
+        x = prob.full_state(sol.x[-1])
+        q = np.array([x[arm.index(f"{j}.q")] for j in arm.joints])
+        lce = np.array([x[arm.index(f"{m}.Lce")] for m in arm.muscles])
+        return prob, float(np.linalg.eigvalsh(joint_stiffness(arm, q, np.clip(sol.alpha[-1], 0, 1), lce))[0])
+
+    reward = '[[goal]]\ntype = "joint_stiffness"\nmaximise = 0.01\nname = "stiff at T"\n'
+    _, plain = final_lambda_min(GOOD)
+    prob, stiff = final_lambda_min(GOOD + reward)
+    assert isinstance([g for g in prob.goals if g.name == "stiff at T"][0], G.Maximise)
+    assert stiff > plain + 0.5
+    with pytest.raises(ModelFileError, match=r"maximise = 0.01 takes no min, max or weight"):
+        path = _write(tmp_path, GOOD + reward + "min = 2.0\n")
+        build(read_ocp(path), str(path))

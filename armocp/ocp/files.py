@@ -8,7 +8,8 @@ another posture, or the start held), the solver (``[solver]``) and the goals as 
 tables (``[[goal]]`` with ``type = "effort" | "deviation" | "hand_at" | "joint_target" |
 "at_rest" | "settled" | "state" | "output_band" | "output_tracking" | "periodic" |
 "joint_stiffness" | "endpoint_stiffness"``).  Angles are in degrees only in keys ending
-``_deg``; everything else is SI.  The schema is strict (:mod:`armocp.schema`): an unknown key
+``_deg``; everything else is SI.  A stiffness goal with ``maximise = w`` is a reward (its
+value times w subtracted from the cost, :class:`~armocp.ocp.goals.Maximise`).  The schema is strict (:mod:`armocp.schema`): an unknown key
 or a wrong type is an error naming the key.  See ``armocp/problems/ocp_*.toml``.
 """
 
@@ -154,6 +155,7 @@ class JointStiffnessGoal(_Goal):
     min: float | None = None
     max: float | None = None
     weight: float | None = None
+    maximise: float | None = Field(None, gt=0)   # weight of the stiffness as a reward (instead of min/max/weight)
 
 
 class EndpointStiffnessGoal(_Goal):
@@ -164,6 +166,7 @@ class EndpointStiffnessGoal(_Goal):
     min: float | None = None
     max: float | None = None
     weight: float | None = None
+    maximise: float | None = Field(None, gt=0)   # weight of the stiffness as a reward (instead of min/max/weight)
 
 
 AnyGoal = Annotated[Union[EffortGoal, DeviationGoal, HandAtGoal, JointTargetGoal, AtRestGoal, SettledGoal, StateGoal,
@@ -239,6 +242,13 @@ def _goal(g, arm, patterns, where):
         return G.OutputTracking(g.signal, g.value, over=g.over, weight=g.weight, **kw)
     if g.type == "periodic":
         return G.Periodic(g.names, **kw)
+    if g.maximise is not None:
+        if _bounds(g) is not None or g.weight is not None:
+            raise ModelFileError(f"{where}: {g.type} with maximise = {g.maximise:g} takes no min, max or weight; "
+                                 f"bound the stiffness in a second [[goal]]")
+        inner = G.JointStiffness(at=g.at, direction=g.direction) if g.type == "joint_stiffness" else \
+            G.EndpointStiffness(at=g.at, direction=g.direction, measure=g.measure)
+        return G.Maximise(inner, weight=g.maximise, **kw)
     if g.type == "joint_stiffness":
         return G.JointStiffness(at=g.at, direction=g.direction, bounds=_bounds(g), weight=g.weight, **kw)
     return G.EndpointStiffness(at=g.at, direction=g.direction, measure=g.measure, bounds=_bounds(g),
