@@ -242,17 +242,14 @@ def _goal(g, arm, patterns, where):
         return G.OutputTracking(g.signal, g.value, over=g.over, weight=g.weight, **kw)
     if g.type == "periodic":
         return G.Periodic(g.names, **kw)
-    if g.maximise is not None:
-        if _bounds(g) is not None or g.weight is not None:
-            raise ModelFileError(f"{where}: {g.type} with maximise = {g.maximise:g} takes no min, max or weight; "
-                                 f"bound the stiffness in a second [[goal]]")
-        inner = G.JointStiffness(at=g.at, direction=g.direction) if g.type == "joint_stiffness" else \
-            G.EndpointStiffness(at=g.at, direction=g.direction, measure=g.measure)
-        return G.Maximise(inner, weight=g.maximise, **kw)
-    if g.type == "joint_stiffness":
-        return G.JointStiffness(at=g.at, direction=g.direction, bounds=_bounds(g), weight=g.weight, **kw)
-    return G.EndpointStiffness(at=g.at, direction=g.direction, measure=g.measure, bounds=_bounds(g),
-                               weight=g.weight, **kw)
+    # a stiffness goal: a bound or a cost, or with maximise = w a reward
+    make, of = (G.JointStiffness, {}) if g.type == "joint_stiffness" else (G.EndpointStiffness, {"measure": g.measure})
+    if g.maximise is None:
+        return make(at=g.at, direction=g.direction, bounds=_bounds(g), weight=g.weight, **of, **kw)
+    if _bounds(g) is not None or g.weight is not None:
+        raise ModelFileError(f"{where}: {g.type} with maximise = {g.maximise:g} takes no min, max or weight; "
+                             f"bound the stiffness in a second [[goal]]")
+    return G.Maximise(make(at=g.at, direction=g.direction, **of), weight=g.maximise, **kw)
 
 
 def _posture(arm, p: Posture, where):
