@@ -96,6 +96,19 @@ class Tableau:
         """f evaluations per step beyond the first stage's (which comes with J)."""
         return sum(self.new_f[1:])
 
+    def nonautonomous(self) -> tuple[np.ndarray, np.ndarray]:
+        """For x' = f(t, x): the stage times alpha_i (stage i at t + alpha_i h) and the weights
+        gamma_i of h df/dt in stage i, from the transformed coefficients: with Gamma the method's
+        lower triangular gamma_ij (diagonal gamma), c = diag(1/gamma) - Gamma^-1 and a = alpha
+        Gamma^-1 (Hairer & Wanner 1996, Sec. IV.7), so alpha_i = sum_j (a Gamma)_ij and gamma_i =
+        sum_j Gamma_ij."""
+        s = self.stages
+        a, c = np.zeros((s, s)), np.zeros((s, s))
+        for i in range(s):
+            a[i, :i], c[i, :i] = self.a[i], self.c[i]
+        G = np.linalg.inv(np.diag(np.full(s, 1.0 / self.gamma)) - c)
+        return (a @ G).sum(axis=1), G.sum(axis=1)
+
 
 def _lower(values, s):
     """Rows of a strictly lower triangular matrix from its entries listed row by row."""
@@ -169,7 +182,8 @@ _LL_P = ctypes.POINTER(ctypes.c_longlong)
 class ChunkResult:
     """One driver call: ``x`` (n_done x nx: the states at the first ``n_done`` output times,
     the start included), the step to try next ``h`` (s), ``status`` (:data:`STATUS` key),
-    the time reached ``t_reached`` (s) and the call's statistics."""
+    the time reached ``t_reached`` (s) and the call's statistics; for a model with delayed
+    inputs, ``delayed`` (n_done x nd): their values at the output times."""
 
     x: np.ndarray
     n_done: int
@@ -177,6 +191,7 @@ class ChunkResult:
     status: int
     t_reached: float
     stats: dict
+    delayed: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -207,8 +222,10 @@ def _c_tableau(tb: Tableau, max_stages: int) -> str:
     q = min(tb.order, tb.embedded_order) + 1
     newf = "{" + ", ".join(str(int(b)) for b in list(tb.new_f) + [0] * (max_stages - s)) + "}"
     d1, d2 = tb.dense or ((0.0,) * s, (0.0,) * s)
+    alpha, gsum = tb.nonautonomous()
     return (f"  /* {tb.name} */ {{{s}, {_c_value(tb.gamma)}, {_c_value(q)}, {square(tb.a)}, "
-            f"{square(tb.c)}, {vec(tb.m)}, {vec(tb.e)}, {newf}, {int(bool(tb.dense))}, {vec(d1)}, {vec(d2)}}}")
+            f"{square(tb.c)}, {vec(tb.m)}, {vec(tb.e)}, {newf}, {int(bool(tb.dense))}, {vec(d1)}, {vec(d2)}, "
+            f"{vec(alpha)}, {vec(gsum)}}}")
 
 
 class _Model(ctypes.Structure):
@@ -217,7 +234,9 @@ class _Model(ctypes.Structure):
     _fields_ = [("nx", ctypes.c_int), ("nu", ctypes.c_int), ("nnz_j", ctypes.c_int), ("nnz_lu", ctypes.c_int),
                 ("ny", ctypes.c_int),
                 *((name, ctypes.c_void_p) for name in ("fj", "f", "lu", "solve", "h", "fj_work", "f_work", "lu_work",
-                                                        "solve_work", "h_work"))]
+                                                        "solve_work", "h_work")),
+                ("nd", ctypes.c_int),
+                *((name, ctypes.c_void_p) for name in ("ft", "sig", "ft_work", "sig_work"))]
 
 
 def _driver_source() -> str:
@@ -276,18 +295,21 @@ def _driver():
                                                DRIVER_OPT)))
         open_ = lib.armocp_ros_open
         open_.restype = ctypes.c_void_p
-        open_.argtypes = [ctypes.POINTER(_Model), ctypes.c_int, _DBL_P]
+        open_.argtypes = [ctypes.POINTER(_Model), ctypes.c_int, _DBL_P, _DBL_P]
+        delays = lib.armocp_ros_delays
+        delays.restype = ctypes.c_int
+        delays.argtypes = [ctypes.c_void_p, _DBL_P, _DBL_P]
         close = lib.armocp_ros_close
         close.restype = None
         close.argtypes = [ctypes.c_void_p]
         fn = lib.armocp_ros_chunk
         fn.restype = ctypes.c_int
         fn.argtypes = [ctypes.c_void_p, _DBL_P, _DBL_P, ctypes.c_int, _DBL_P, _DBL_P, ctypes.c_int, _DBL_P,
-                       ctypes.c_longlong, _LL_P, _DBL_P, ctypes.POINTER(ctypes.c_int)]
+                       ctypes.c_longlong, _LL_P, _DBL_P, ctypes.POINTER(ctypes.c_int), _DBL_P]
         out = lib.armocp_ros_outputs
         out.restype = ctypes.c_int
         out.argtypes = [ctypes.POINTER(_Model), ctypes.c_int, _DBL_P, _DBL_P, _DBL_P]
-        _DRIVER.update(open=open_, close=close, chunk=fn, outputs=out, lib=lib)
+        _DRIVER.update(open=open_, close=close, chunk=fn, outputs=out, delays=delays, lib=lib)
     return _DRIVER
 
 
@@ -296,18 +318,21 @@ class _CSession:
     controller's history, the last step) of one model, method and tolerances; freed with
     this object."""
 
-    def __init__(self, st: "Stepper", method: str, rtol: float, atol: float, hmax: float):
+    def __init__(self, st: "Stepper", method: str, rtol: float, atol, hmax: float):
         if method not in METHODS:
             raise UnknownNameError(f"method {method!r}: expected one of {list(METHODS)}")
-        if not (rtol > 0 and atol > 0):
-            raise ParameterError(f"rtol = {rtol!r}, atol = {atol!r}: expected positive tolerances")
+        atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, float), (st.nx,)))
+        if not (rtol > 0 and np.all(atol > 0)):
+            raise ParameterError(f"rtol = {rtol!r}, atol = {atol.min()!r} (smallest): expected positive tolerances")
         driver = _driver()
         self.stepper = st
         self._chunk = driver["chunk"]
-        self._opt = np.array([rtol, atol, hmax], float)
-        handle = driver["open"](ctypes.byref(st._model), list(METHODS).index(method), _ptr(self._opt))
+        self._opt, self._atol = np.array([rtol, hmax], float), atol
+        handle = driver["open"](ctypes.byref(st._model), list(METHODS).index(method), _ptr(self._opt),
+                                _ptr(self._atol))
         if not handle:
             raise MemoryError("armocp_ros_open: out of memory")
+        self._delays = driver["delays"]
         self.handle = handle
         self._finalizer = weakref.finalize(self, driver["close"], handle)
         self._stats = np.zeros(len(STAT_NAMES), np.int64)
@@ -320,14 +345,25 @@ class _CSession:
         """One chunk; the caller has checked the arguments (contiguous float vectors of the
         model's sizes, increasing times)."""
         X = np.empty((t_out.size, self.stepper.nx))
+        nd = self.stepper.nd
+        P = np.empty((t_out.size, nd)) if nd else None
         self._h.value = h0
         self._stats[:] = 0
         status = self._chunk(self.handle, _ptr(x0), _ptr(u), t_out.size, _ptr(t_out), _ptr(X), int(continues),
                              ctypes.byref(self._h), int(max_steps), self._stats_p, ctypes.byref(self._t_fail),
-                             ctypes.byref(self._n_done))
+                             ctypes.byref(self._n_done), _ptr(P) if nd else None)
         n = self._n_done.value
         return ChunkResult(X[:n], n, self._h.value, status, self._t_fail.value,
-                           dict(zip(STAT_NAMES, self._stats.tolist())))
+                           dict(zip(STAT_NAMES, self._stats.tolist())), P[:n] if nd else None)
+
+    def start_history(self, initial) -> None:
+        """The delayed inputs' settled values before the start (the next call starts at time 0)."""
+        initial = np.ascontiguousarray(initial, float).ravel()
+        if initial.size != self.stepper.nd:
+            raise ParameterError(f"{initial.size} initial delayed values; expected {self.stepper.nd}")
+        status = self._delays(self.handle, _ptr(self.stepper.delays), _ptr(initial))
+        if status != 0:
+            raise ParameterError(f"armocp_ros_delays: {STATUS.get(status, status)} (delays must be > 0 s)")
 
 
 class Stepper:
@@ -341,7 +377,7 @@ class Stepper:
     cannot be compiled (no C compiler, an unwritable cache, a compiler error)."""
 
     def __init__(self, name: str, x: ca.SX, u: ca.SX, ode: ca.SX, outputs: ca.SX | None = None,
-                 opt: str | None = None):
+                 opt: str | None = None, delayed=None):
         self.name = re.sub(r"[^A-Za-z0-9_]", "_", name)
         self.nx, self.nu = x.numel(), u.numel()
         self.ny = 0 if outputs is None else outputs.numel()
@@ -353,6 +389,18 @@ class Stepper:
         if outputs is not None:
             outputs = rewrite_powers([x, u], [outputs])[0]
             fns["h"] = ca.Function(self.name + "_ros_h", [x, u], [outputs], ["x", "u"], ["y"], {"cse": True})
+        self.nd, self.delays = 0, np.zeros(0)
+        if delayed is not None:  # (signals s(x, u), delays): u's last len(delays) entries are s(t - delay)
+            signals, delays = delayed
+            self.delays = np.ascontiguousarray(delays, float).ravel()
+            self.nd = self.delays.size
+            if signals.numel() != self.nd or self.nd > self.nu:
+                raise ParameterError(f"{signals.numel()} delayed signals and {self.nd} delays for {self.nu} inputs")
+            du = ca.SX.sym("du", self.nu)
+            fns["ft"] = ca.Function(self.name + "_ros_ft", [x, u, du], [ca.jtimes(ode, u, du)],
+                                    ["x", "u", "du"], ["ft"], {"cse": True})
+            signals = rewrite_powers([x, u], [signals])[0]
+            fns["sig"] = ca.Function(self.name + "_ros_sig", [x, u], [signals], ["x", "u"], ["s"], {"cse": True})
         sources = {}
         for fn in fns.values():
             cg = ca.CodeGenerator(fn.name() + ".c")
@@ -366,10 +414,12 @@ class Stepper:
             return ctypes.cast(getattr(self._lib, symbol), ctypes.c_void_p).value
 
         names = {k: fn.name() for k, fn in fns.items()}
-        kinds = ("fj", "f", "lu", "solve", "h")
+        kinds, extra = ("fj", "f", "lu", "solve", "h"), ("ft", "sig")
         self._model = _Model(self.nx, self.nu, self.nnz_jac, self.nnz_lu, self.ny,
                              *(address(names[k]) if k in names else None for k in kinds),
-                             *(address(names[k] + "_work") if k in names else None for k in kinds))
+                             *(address(names[k] + "_work") if k in names else None for k in kinds),
+                             self.nd, *(address(names[k]) if k in names else None for k in extra),
+                             *(address(names[k] + "_work") if k in names else None for k in extra))
 
     def outputs(self, X, U) -> np.ndarray:
         """The compiled outputs y(x, u) at each row of ``X`` (n x nx) with ``U`` (n x nu)."""
@@ -392,6 +442,9 @@ class Stepper:
         ``rtol``, ``atol``: the weighted-RMS error test of CVODES (weights 1 / (atol + rtol |x|));
         ``h0``: first step to try (s; 0: chosen from |f|); ``hmax``: largest step (0: none);
         ``max_steps``: most step attempts in this call (a guard against a run that crawls)."""
+        if self.nd:
+            raise ParameterError(f"{self.name} has delayed inputs: integrate it with a Session after "
+                                 "start_history()")
         session = _CSession(self, method, rtol, atol, hmax)
         x0 = np.ascontiguousarray(x0, float).ravel()
         u = np.ascontiguousarray(u, float).ravel()
@@ -402,8 +455,9 @@ class Stepper:
     def check(self, x0: np.ndarray, u: np.ndarray, t_out: np.ndarray) -> None:
         """Raise :class:`~armocp.errors.ParameterError` unless ``x0`` and ``u`` (flat) have the
         model's sizes and ``t_out`` holds increasing times."""
-        if x0.size != self.nx or u.size != self.nu:
-            raise ParameterError(f"x0 has {x0.size} values and u {u.size}; expected {self.nx} and {self.nu}")
+        if x0.size != self.nx or u.size != self.nu - self.nd:
+            raise ParameterError(f"x0 has {x0.size} values and u {u.size}; expected {self.nx} and "
+                                 f"{self.nu - self.nd}")
         if t_out.size < 1 or np.any(np.diff(t_out) <= 0):
             raise ParameterError("t_out must hold increasing times (s)")
 
@@ -503,9 +557,14 @@ class Session:
     the inputs of the chunks to come (without it, every chunk ends exactly at its last output
     and the next one continues from there).  An input change is a restart of the one-step
     method (f and J anew, the proposed step kept, the error test decides).  Statistics are
-    summed."""
+    summed.
 
-    def __init__(self, st: Stepper, *, rtol: float, atol: float, max_steps: int, method: str = DEFAULT_METHOD,
+    ``atol``: one value or one per state.  A model with delayed inputs needs
+    :meth:`start_history` first; its chunks must follow each other in time (each starts where
+    the last ended: the history is one), and the delayed inputs at the output times are kept
+    for :meth:`outputs`."""
+
+    def __init__(self, st: Stepper, *, rtol: float, atol, max_steps: int, method: str = DEFAULT_METHOD,
                  hmax: float = 0.0):
         if method not in METHODS:
             raise UnknownNameError(f"Rosenbrock method {method!r}: expected one of {list(METHODS)}")
@@ -513,7 +572,14 @@ class Session:
         self.max_steps = int(max_steps)
         self._c = _CSession(st, method, rtol, atol, hmax)
         self._ahead: list = []
+        self._delayed: list = []  # delayed inputs at the output times: the start's row, then each chunk's
+        self._history = False
         self.stats = dict.fromkeys(STAT_NAMES, 0)
+
+    def start_history(self, initial) -> None:
+        """Delayed inputs: their settled values before the start, time 0 (nd values)."""
+        self._c.start_history(initial)
+        self._delayed, self._history = [], True
 
     def expect(self, inputs) -> None:
         """The input vectors of the chunks to come, in their order."""
@@ -531,7 +597,7 @@ class Session:
     def run(self, x0, u, grid) -> ChunkResult:
         x0 = np.ascontiguousarray(x0, float).ravel()
         u = np.ascontiguousarray(u, float).ravel()
-        if x0.size != self.stepper.nx or u.size != self.stepper.nu:
+        if x0.size != self.stepper.nx or u.size != self.stepper.nu - self.stepper.nd:
             self.stepper.check(x0, u, grid)
         ahead = self._ahead
         if ahead and np.array_equal(ahead[0], u):
@@ -540,7 +606,11 @@ class Session:
         else:  # not the announced sequence: end this chunk exactly at its last output
             ahead.clear()
             continues = False
+        if self.stepper.nd and not self._history:
+            raise ParameterError(f"{self.stepper.name}: a model with delayed inputs needs start_history() first")
         res = self._c.run(x0, u, grid, continues=continues, h0=0.0, max_steps=self.max_steps)
+        if self.stepper.nd:
+            self._delayed.append(res.delayed if not self._delayed else res.delayed[1:])
         for k, v in res.stats.items():
             self.stats[k] += v
         if not res.ok:
@@ -549,7 +619,11 @@ class Session:
 
 
     def outputs(self, X, U) -> np.ndarray:
-        """The outputs at the samples (rows of X and U), compiled (:meth:`Stepper.outputs`)."""
+        """The outputs at the samples (rows of X and U), compiled (:meth:`Stepper.outputs`); a
+        model with delayed inputs gets them from this session's run (its output times)."""
+        if self.stepper.nd:
+            P = np.vstack(self._delayed)[:len(X)]
+            U = np.hstack([np.asarray(U, float)[:len(X)], P])
         return self.stepper.outputs(X, U)
 
     def describe(self) -> str:

@@ -31,6 +31,19 @@
  * the outputs there are interpolated -- so splitting a run into chunks costs nothing.  Any
  * other start is a restart of the one-step method (f and J anew, the controller's history
  * cleared, its proposed step kept).
+ *
+ * Delayed inputs (a model with nd > 0): the last nd entries of the model's input vector are
+ * signals of the solution itself taken delay_j seconds ago, s_j(t - delay_j), where s =
+ * sig(x, u) (e.g. afferent rates and motoneuron outputs of a spinal loop with conduction
+ * delays).  They are read from the history of the accepted steps (the method of steps): each
+ * accepted step keeps s at four nodes of its continuous extension (theta = 0, 1/3, 2/3, 1)
+ * and s between them is the cubic through the four; before the session's start, s is the
+ * constant given at the start (a settled history); a time beyond the last step reads that
+ * step's cubic extrapolated (a step longer than the shortest delay; the error test judges
+ * it).  The equation is then non-autonomous: stage i is taken at t + alpha_i h and its right-hand
+ * side carries h gamma gamma_i h df/dt (Hairer & Wanner 1996, Sec. IV.7, eq. 7.25), df/dt =
+ * (df/du_delayed) ds/dt by the model's ft.  Time is absolute across the session's calls: each
+ * call starts where the last one ended.
  */
 #include <float.h>
 #include <math.h>
@@ -66,6 +79,9 @@ typedef struct {
   casadi_fn fj, f, lu, solve, h;   /* (x, u) -> (f, J);  (x, u) -> f;  (J, c) -> factors of I - c J;
                                       (factors, b) -> (I - c J)^-1 b;  (x, u) -> outputs y (or 0) */
   casadi_work fj_work, f_work, lu_work, solve_work, h_work;
+  int nd;                          /* delayed inputs: the last nd of the nu inputs (0: none) */
+  casadi_fn ft, sig;               /* (x, u, du) -> (df/du) du;  (x, u) -> the nd signals now */
+  casadi_work ft_work, sig_work;
 } ros_model;
 
 typedef struct {
@@ -79,6 +95,8 @@ typedef struct {
   int newf[MAX_STAGES];                     /* 1: stage i evaluates f at its own argument */
   int dense;                                /* 1: continuous extension with d1, d2 */
   double d1[MAX_STAGES], d2[MAX_STAGES];
+  double alpha[MAX_STAGES];                 /* stage times t + alpha_i h (non-autonomous) */
+  double gsum[MAX_STAGES];                  /* gamma_i: weight of h df/dt in stage i */
 } tableau;
 
 static const tableau TABLEAUS[N_METHODS] = {
@@ -102,10 +120,22 @@ typedef struct {
   casadi_real *w;
 } work_t;
 
+/* the history of the delayed signals: a ring of accepted steps, each [t0, t1] with the
+ * signals at the four nodes (n_keep entries from `head`) */
+typedef struct {
+  int cap, head, count;
+  double *t0, *t1, *v;                      /* v: cap x 4 x nd */
+  double *delays, *initial;                 /* per signal */
+  int *order;                               /* the signals sorted by delay */
+  double dmax, start;                       /* largest delay; the session's start (absolute) */
+  int set;                                  /* armocp_ros_delays has given delays and the start */
+} history;
+
 typedef struct {
   const ros_model *md;
   const tableau *tb;
-  double rtol, atol, hmax;
+  double rtol, hmax;
+  double *atol;                             /* per state */
   work_t wk;
   double *mem;
   double *x, *x1, *f0, *f1, *J0, *J1, *lu, *K, *y, *rhs, *fi, *D1, *D2, *xp, *u, *last;
@@ -117,6 +147,11 @@ typedef struct {
   int step_kept;      /* the last step [t_prev, t] (xp -> x, D1, D2) holds outputs still to give */
   double t, t_prev, t_end, h_next, hacc, erracc;
   int n_acc, reject, first;
+  history hist;       /* delayed inputs (md->nd > 0) */
+  double abs_end;     /* absolute time at which the last call ended */
+  double *du, *ftv, *xn;  /* work: ds/dt as an input direction, df/dt, a node's state */
+  int ft_ready;           /* ftv holds df/dt at the current step's start */
+  int chained;            /* the last step pushed ends where the next starts, with the same inputs */
 } ros_session;
 
 static int call(casadi_fn fn, work_t *wk, const double *a0, const double *a1, double *r0, double *r1) {
@@ -127,12 +162,20 @@ static int call(casadi_fn fn, work_t *wk, const double *a0, const double *a1, do
   return fn(wk->arg, wk->res, wk->iw, wk->w, 0);
 }
 
-static double wrms(int n, const double *v, const double *x0, const double *x1, double rtol, double atol) {
+static int call3(casadi_fn fn, work_t *wk, const double *a0, const double *a1, const double *a2, double *r0) {
+  wk->arg[0] = a0;
+  wk->arg[1] = a1;
+  wk->arg[2] = a2;
+  wk->res[0] = r0;
+  return fn(wk->arg, wk->res, wk->iw, wk->w, 0);
+}
+
+static double wrms(int n, const double *v, const double *x0, const double *x1, double rtol, const double *atol) {
   double s = 0.0;
   int i;
   for (i = 0; i < n; ++i) {
     double ax = fabs(x0[i]), bx = x1 ? fabs(x1[i]) : ax;
-    double r = v[i] / (atol + rtol * (ax > bx ? ax : bx));
+    double r = v[i] / (atol[i] + rtol * (ax > bx ? ax : bx));
     s += r * r;
   }
   return sqrt(s / n);
@@ -190,30 +233,175 @@ ROS_VECTOR static void combine(int NX, double *restrict out, const double *restr
   }
 }
 
+/* ------------------------------------------------------------------ delayed inputs */
+/* Where absolute time tau lies in the history: the entry (-1: before the start, the settled
+ * values) and the cubic's weights w and their time derivatives dw on the entry's four nodes. */
+static int hist_locate(const history *hs, double tau, double *w, double *dw) {
+  int lo = 0, hi, e;
+  double th, len;
+  if (hs->count == 0 || tau <= hs->start) return -1;
+  /* the first kept step that ends at or after tau (beyond the last: the last, extrapolated) */
+  hi = hs->count - 1;
+  while (lo < hi) {
+    int mid = (lo + hi) / 2;
+    if (hs->t1[(hs->head + mid) % hs->cap] < tau) lo = mid + 1; else hi = mid;
+  }
+  e = (hs->head + lo) % hs->cap;
+  len = hs->t1[e] - hs->t0[e];
+  th = (tau - hs->t0[e]) / len;
+  /* cubic Lagrange basis on the nodes 0, 1/3, 2/3, 1 and its derivative, per second */
+  w[0] = -4.5 * (th - 1.0 / 3) * (th - 2.0 / 3) * (th - 1.0);
+  w[1] = 13.5 * th * (th - 2.0 / 3) * (th - 1.0);
+  w[2] = -13.5 * th * (th - 1.0 / 3) * (th - 1.0);
+  w[3] = 4.5 * th * (th - 1.0 / 3) * (th - 2.0 / 3);
+  dw[0] = -4.5 * ((th - 2.0 / 3) * (th - 1.0) + (th - 1.0 / 3) * (th - 1.0) + (th - 1.0 / 3) * (th - 2.0 / 3)) / len;
+  dw[1] = 13.5 * ((th - 2.0 / 3) * (th - 1.0) + th * (th - 1.0) + th * (th - 2.0 / 3)) / len;
+  dw[2] = -13.5 * ((th - 1.0 / 3) * (th - 1.0) + th * (th - 1.0) + th * (th - 1.0 / 3)) / len;
+  dw[3] = 4.5 * ((th - 1.0 / 3) * (th - 2.0 / 3) + th * (th - 2.0 / 3) + th * (th - 1.0 / 3)) / len;
+  return e;
+}
+
+/* The delayed inputs at absolute time t, each signal j at t - delay_j: into `out` (nd values;
+ * du: their time derivatives too, or 0).  Signals with the same delay (sorted by it) share one
+ * search and one set of weights. */
+static void delayed_values(const ros_session *s, double t, double *out, double *du) {
+  const history *hs = &s->hist;
+  int g = 0, j, nd = s->md->nd;
+  double w[4], dw[4];
+  while (g < nd) {
+    double d = hs->delays[hs->order[g]];
+    int e = hist_locate(hs, t - d, w, dw);
+    for (; g < nd && hs->delays[hs->order[g]] == d; ++g) {
+      j = hs->order[g];
+      if (e < 0) {
+        out[j] = hs->initial[j];
+        if (du) du[j] = 0.0;
+      } else {
+        const double *v = hs->v + (size_t)e * 4 * nd + j;
+        out[j] = w[0] * v[0] + w[1] * v[nd] + w[2] * v[2 * nd] + w[3] * v[3 * nd];
+        if (du) du[j] = dw[0] * v[0] + dw[1] * v[nd] + dw[2] * v[2 * nd] + dw[3] * v[3 * nd];
+      }
+    }
+  }
+}
+
+/* the delayed inputs at absolute time t into p's last nd entries (du: their rates into du's
+ * last nd entries, or 0) */
+static void fill_delayed(ros_session *s, double t, double *du) {
+  const int off = s->md->nu - s->md->nd;
+  delayed_values(s, t, s->u + off, du ? du + off : 0);
+}
+
+/* the delayed inputs at absolute time t (nd values) */
+static void delayed_row(const ros_session *s, double t, double *row) {
+  delayed_values(s, t, row, 0);
+}
+
+/* append the accepted step [t0, t1] (absolute; x0 -> x1 with D1, D2) to the history: the
+ * signals at its four nodes; steps older than the largest delay are dropped.  0: out of memory */
+static int hist_push(ros_session *s, double t0, double t1, const double *x0, const double *x1) {
+  history *hs = &s->hist;
+  const ros_model *md = s->md;
+  int k, l, e, NX = md->nx, nd = md->nd;
+  while (hs->count > 1 && hs->t1[(hs->head + 1) % hs->cap] < t1 - hs->dmax) {
+    hs->head = (hs->head + 1) % hs->cap;
+    hs->count--;
+  }
+  if (hs->count == hs->cap) {  /* grow the ring, unrolled to start at 0 */
+    int cap = 2 * hs->cap, n;
+    double *nt0 = malloc(cap * sizeof *nt0), *nt1 = malloc(cap * sizeof *nt1);
+    double *nv = malloc((size_t)cap * 4 * nd * sizeof *nv);
+    if (!nt0 || !nt1 || !nv) { free(nt0); free(nt1); free(nv); return 0; }
+    for (n = 0; n < hs->count; ++n) {
+      int o = (hs->head + n) % hs->cap;
+      nt0[n] = hs->t0[o];
+      nt1[n] = hs->t1[o];
+      memcpy(nv + (size_t)n * 4 * nd, hs->v + (size_t)o * 4 * nd, 4 * nd * sizeof *nv);
+    }
+    free(hs->t0); free(hs->t1); free(hs->v);
+    hs->t0 = nt0; hs->t1 = nt1; hs->v = nv; hs->cap = cap; hs->head = 0;
+  }
+  e = (hs->head + hs->count) % hs->cap;
+  hs->t0[e] = t0;
+  hs->t1[e] = t1;
+  for (k = 0; k < 4; ++k) {
+    double th = k / 3.0, th1 = 1.0 - th;
+    const double *xs = x0;
+    if (k == 0 && s->chained) {  /* the step's start is the last step's end, same inputs: its signals */
+      int prev = (hs->head + hs->count - 1) % hs->cap;
+      if (hs->count > 0 && hs->t1[prev] == t0) {
+        memcpy(hs->v + (size_t)e * 4 * nd, hs->v + ((size_t)prev * 4 + 3) * nd, nd * sizeof *hs->v);
+        continue;
+      }
+    }
+    if (k == 3) xs = x1;
+    else if (k > 0) {
+      for (l = 0; l < NX; ++l) s->xn[l] = th1 * x0[l] + th * (x1[l] + th1 * (s->D1[l] + th * s->D2[l]));
+      xs = s->xn;
+    }
+    /* the signals at the node read their own delayed inputs at the node's time, from the
+     * steps before this one (extrapolated where a delay is shorter than the step) */
+    fill_delayed(s, t0 + th * (t1 - t0), 0);
+    call(md->sig, &s->wk, xs, s->u, hs->v + ((size_t)e * 4 + k) * nd, 0);
+  }
+  hs->count++;
+  s->chained = 1;
+  return 1;
+}
+
+/* Delayed inputs for a session whose model has them: delays (s) and the settled values
+ * before the start (both nd), the start at absolute time 0.  Returns ROS_* */
+int armocp_ros_delays(ros_session *s, const double *delays, const double *initial) {
+  history *hs = &s->hist;
+  int j, nd = s->md->nd;
+  if (nd <= 0 || !s->md->ft || !s->md->sig) return ROS_BAD_ARGUMENT;
+  hs->dmax = 0.0;
+  for (j = 0; j < nd; ++j) {
+    int k;
+    if (!(delays[j] > 0)) return ROS_BAD_ARGUMENT;
+    hs->delays[j] = delays[j];
+    hs->initial[j] = initial[j];
+    if (delays[j] > hs->dmax) hs->dmax = delays[j];
+    for (k = j; k > 0 && delays[hs->order[k - 1]] > delays[j]; --k) hs->order[k] = hs->order[k - 1];
+    hs->order[k] = j;
+  }
+  hs->head = hs->count = 0;
+  hs->start = 0.0;
+  hs->set = 1;
+  s->abs_end = 0.0;
+  s->ready = s->carry = s->step_kept = 0;
+  return ROS_OK;
+}
+
 void armocp_ros_close(ros_session *s) {
   if (!s) return;
   free(s->wk.arg); free(s->wk.res); free(s->wk.iw); free(s->mem);
+  free(s->hist.t0); free(s->hist.t1); free(s->hist.v); free(s->hist.order);
   free(s);
 }
 
-/* A session for method `method` with opt = {rtol, atol, hmax (<= 0: none)}; 0 when out of
- * memory or with a bad argument. */
-ros_session *armocp_ros_open(const ros_model *md, int method, const double *opt) {
+/* A session for method `method` with opt = {rtol, hmax (<= 0: none)} and atol (one per
+ * state); 0 when out of memory or with a bad argument.  A model with delayed inputs needs
+ * armocp_ros_delays before its first call. */
+ros_session *armocp_ros_open(const ros_model *md, int method, const double *opt, const double *atol) {
   ros_session *s;
   const tableau *tb;
-  casadi_int na, nr, ni, nw, sz_arg = 2, sz_res = 2, sz_iw = 0, sz_w = 0;
-  casadi_work works[4];
-  int i, j, NX = md->nx;
-  if (method < 0 || method >= N_METHODS || !(opt[0] > 0) || !(opt[1] > 0)) return 0;
+  casadi_int na, nr, ni, nw, sz_arg = 3, sz_res = 2, sz_iw = 0, sz_w = 0;
+  casadi_work works[6];
+  int i, j, NX = md->nx, nd = md->nd, n_works = md->nd > 0 ? 6 : 4;
+  if (method < 0 || method >= N_METHODS || !(opt[0] > 0)) return 0;
+  for (i = 0; i < NX; ++i)
+    if (!(atol[i] > 0)) return 0;
+  if (nd > 0 && (!md->ft || !md->sig || nd > md->nu)) return 0;
   works[0] = md->fj_work; works[1] = md->f_work; works[2] = md->lu_work; works[3] = md->solve_work;
+  works[4] = md->ft_work; works[5] = md->sig_work;
   s = calloc(1, sizeof *s);
   if (!s) return 0;
   tb = s->tb = &TABLEAUS[method];
   s->md = md;
   s->rtol = opt[0];
-  s->atol = opt[1];
-  s->hmax = opt[2] > 0 ? opt[2] : HUGE_VAL;
-  for (i = 0; i < 4; ++i) {
+  s->hmax = opt[1] > 0 ? opt[1] : HUGE_VAL;
+  for (i = 0; i < n_works; ++i) {
     works[i](&na, &nr, &ni, &nw);
     if (na > sz_arg) sz_arg = na;
     if (nr > sz_res) sz_res = nr;
@@ -223,9 +411,17 @@ ros_session *armocp_ros_open(const ros_model *md, int method, const double *opt)
   s->wk.arg = malloc(sz_arg * sizeof *s->wk.arg);
   s->wk.res = malloc(sz_res * sizeof *s->wk.res);
   s->wk.iw = malloc((sz_iw + 1) * sizeof *s->wk.iw);
-  s->mem = malloc((sz_w + 1 + (13 + MAX_STAGES) * (size_t)NX + md->nu + 2 * (size_t)md->nnz_j + md->nnz_lu)
-                  * sizeof *s->mem);
-  if (!s->wk.arg || !s->wk.res || !s->wk.iw || !s->mem) {
+  s->mem = malloc((sz_w + 1 + (16 + MAX_STAGES) * (size_t)NX + 2 * (size_t)md->nu + 2 * (size_t)md->nnz_j
+                   + md->nnz_lu + 2 * (size_t)nd) * sizeof *s->mem);
+  if (nd > 0) {
+    s->hist.cap = 64;
+    s->hist.t0 = malloc(s->hist.cap * sizeof *s->hist.t0);
+    s->hist.t1 = malloc(s->hist.cap * sizeof *s->hist.t1);
+    s->hist.v = malloc((size_t)s->hist.cap * 4 * nd * sizeof *s->hist.v);
+    s->hist.order = malloc(nd * sizeof *s->hist.order);
+  }
+  if (!s->wk.arg || !s->wk.res || !s->wk.iw || !s->mem
+      || (nd > 0 && (!s->hist.t0 || !s->hist.t1 || !s->hist.v || !s->hist.order))) {
     armocp_ros_close(s);
     return 0;
   }
@@ -235,6 +431,11 @@ ros_session *armocp_ros_open(const ros_model *md, int method, const double *opt)
   s->fi = s->rhs + NX; s->D1 = s->fi + NX; s->D2 = s->D1 + NX; s->xp = s->D2 + NX; s->last = s->xp + NX;
   s->u = s->last + NX; s->K = s->u + md->nu; s->J0 = s->K + MAX_STAGES * (size_t)NX; s->J1 = s->J0 + md->nnz_j;
   s->lu = s->J1 + md->nnz_j;
+  s->atol = s->lu + md->nnz_lu;
+  memcpy(s->atol, atol, NX * sizeof *s->atol);
+  s->ftv = s->atol + NX; s->xn = s->ftv + NX; s->du = s->xn + NX;
+  memset(s->du, 0, md->nu * sizeof *s->du);
+  s->hist.delays = s->du + md->nu; s->hist.initial = s->hist.delays + nd;
   /* x_new from the last stage's argument: m_j = a_{s-1,j} (j < s-1), m_{s-1} = 1 */
   s->x1_from_arg = tb->s > 1 && tb->newf[tb->s - 1] && tb->m[tb->s - 1] == 1.0;
   for (j = 0; j < tb->s - 1 && s->x1_from_arg; ++j) s->x1_from_arg = tb->m[j] == tb->a[tb->s - 1][j];
@@ -256,23 +457,26 @@ ros_session *armocp_ros_open(const ros_model *md, int method, const double *opt)
  * and *t_fail is the time reached.  Returns a ROS_* code. */
 ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *u, int n_out, const double *t_out,
                      double *X, int continues, double *h_io, long long max_steps, long long *stats,
-                     double *t_fail, int *n_done) {
+                     double *t_fail, int *n_done, double *P) {
   const ros_model *md = s->md;
   const tableau *tb = s->tb;
-  const int NX = md->nx, NNZ_J = md->nnz_j;
-  const double rtol = s->rtol, atol = s->atol, hmax = s->hmax;
+  const int NX = md->nx, NNZ_J = md->nnz_j, ND = md->nd, NU_OWN = md->nu - md->nd;
+  const double rtol = s->rtol, *atol = s->atol, hmax = s->hmax;
   double *x = s->x, *x1 = s->x1, *f0 = s->f0, *f1 = s->f1, *J0 = s->J0, *J1 = s->J1, *K = s->K;
   double t = t_out[0], t_end, h, hg, coef[MAX_STAGES];
+  /* absolute time = base + t: this call starts where the last one ended */
+  const double base = s->abs_end - t_out[0];
   int k = 1, i, j, l, status = ROS_OK, nonfinite = 0;
   long long steps_here = 0;
 
   *n_done = 0;
   *t_fail = t_out[0];
-  if (n_out < 1) return ROS_BAD_ARGUMENT;
+  if (n_out < 1 || (ND && !s->hist.set)) return ROS_BAD_ARGUMENT;
   t_end = t_out[n_out - 1];
   memcpy(X, x0, NX * sizeof *X);
+  if (ND && P) delayed_row(s, base + t_out[0], P);
   *n_done = 1;
-  if (s->ready && s->carry && memcmp(u, s->u, md->nu * sizeof *u) == 0
+  if (s->ready && s->carry && memcmp(u, s->u, NU_OWN * sizeof *u) == 0
       && memcmp(x0, s->last, NX * sizeof *x0) == 0) {
     /* the continuation of the last call: its time t_end is this call's t_out[0] */
     double shift = s->t_end - t_out[0];
@@ -280,10 +484,12 @@ ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *
     s->t_prev -= shift;
   } else {  /* a restart */
     memcpy(x, x0, NX * sizeof *x);
-    memcpy(s->u, u, md->nu * sizeof *u);
+    memcpy(s->u, u, NU_OWN * sizeof *u);
     s->ready = s->step_kept = 0;
     s->t = t_out[0];
-    call(md->fj, &s->wk, x, u, f0, J0);
+    if (ND) fill_delayed(s, base + s->t, 0);
+    s->ft_ready = s->chained = 0;
+    call(md->fj, &s->wk, x, s->u, f0, J0);
     stats[ST_FEVALS]++;
     stats[ST_JEVALS]++;
     if (!all_finite(f0, NX) || !all_finite(J0, NNZ_J)) { status = ROS_NONFINITE; goto done; }
@@ -315,6 +521,7 @@ ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *
           const double *xp = s->xp, *D1 = s->D1, *D2 = s->D2;
           for (l = 0; l < NX; ++l) row[l] = th1 * xp[l] + th * (x[l] + th1 * (D1[l] + th * D2[l]));
         }
+        if (ND && P) delayed_row(s, base + t_out[k], P + (size_t)k * ND);
         ++k;
         *n_done = k;
       }
@@ -331,17 +538,27 @@ ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *
     hg = h * tb->gamma;
     call(md->lu, &s->wk, J0, &hg, s->lu, 0);
     stats[ST_LU]++;
+    if (ND && !s->ft_ready) {  /* df/dt at the step's start, through the delayed inputs' rates */
+      fill_delayed(s, base + t, s->du);
+      call3(md->ft, &s->wk, x, s->u, s->du, s->ftv);
+      s->ft_ready = 1;  /* until the step is taken or the run restarts */
+    }
     {
       const double *fv = f0;  /* f at the stage's argument */
       for (i = 0; i < tb->s; ++i) {
         if (i > 0 && tb->newf[i]) {  /* y: the stage's argument (after the loop: the last stage's) */
           combine(NX, s->y, x, 1.0, K, tb->a[i], i);
-          call(md->f, &s->wk, s->y, u, s->fi, 0);
+          if (ND) fill_delayed(s, base + t + tb->alpha[i] * h, 0);
+          call(md->f, &s->wk, s->y, s->u, s->fi, 0);
           stats[ST_FEVALS]++;
           fv = s->fi;
         }
         for (j = 0; j < i; ++j) coef[j] = tb->gamma * tb->c[i][j];
         combine(NX, s->rhs, fv, hg, K, coef, i);  /* h gamma f_i + sum_j gamma c_ij K_j */
+        if (ND && tb->gsum[i] != 0.0) {  /* + h gamma gamma_i h df/dt */
+          const double w = hg * tb->gsum[i] * h;
+          for (l = 0; l < NX; ++l) s->rhs[l] += w * s->ftv[l];
+        }
         call(md->solve, &s->wk, s->lu, s->rhs, K + (size_t)i * NX, 0);
         stats[ST_SOLVES]++;
       }
@@ -365,10 +582,19 @@ ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *
       e = wrms(NX, err, x, x1, rtol, atol);
       finite = isfinite(e);
       if (finite && e <= 1.0) {  /* f and J at the new point: the next step's first stage */
-        call(md->fj, &s->wk, x1, u, f1, J1);
+        double t1 = last ? target : t + h;
+        if (ND) {  /* the step joins the history first: the delayed inputs at t1 may read it */
+          combine(NX, s->D1, 0, 1.0, K, tb->d1, tb->s);
+          combine(NX, s->D2, 0, 1.0, K, tb->d2, tb->s);
+          if (!hist_push(s, base + t, base + t1, x, x1)) { status = ROS_NO_MEMORY; goto done; }
+          fill_delayed(s, base + t1, 0);
+        }
+        call(md->fj, &s->wk, x1, s->u, f1, J1);
         stats[ST_FEVALS]++;
         stats[ST_JEVALS]++;
         finite = all_finite(f1, NX) && all_finite(J1, NNZ_J);
+        if (ND && !finite) s->hist.count--;  /* the step is not taken */
+        if (ND && finite) s->ft_ready = 0;   /* a new step's start */
       }
       stats[ST_REJECTED] += !(finite && e <= 1.0);
       steps_here++;
@@ -412,6 +638,7 @@ ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *
           s->step_kept = 1;
         } else if (t_out[k] == t1) {
           memcpy(X + (size_t)k * NX, x1, NX * sizeof *X);
+          if (ND && P) delayed_row(s, base + t1, P + (size_t)k * ND);
           ++k;
           *n_done = k;
         }
@@ -426,6 +653,7 @@ ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *
   if (status == ROS_OK) {
     s->carry = 1;
     s->t_end = t_end;
+    s->abs_end = base + t_end;
     memcpy(s->last, X + (size_t)(n_out - 1) * NX, NX * sizeof *s->last);
   }
 done:

@@ -242,6 +242,13 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
     - ``method``: ``"rosenbrock"`` (default for the ODE arm where a C compiler is present:
       :mod:`armocp.rosenbrock`, RODAS4 in generated C), ``"cvodes"`` (BDF; the default without
       a compiler, with a warning, or with ``compiled``) or ``"idas"`` (the massless arm's).
+      A closed spinal loop (:class:`~armocp.spinal.ClosedLoopArm` other than ``open``) on the
+      Rosenbrock path runs its conduction delays exactly, read from the run's own history
+      (:func:`armocp.spinal_fixed.exact_stepper`): the result's states are the arm's and the
+      interneuron pools' (no delay lines), x0's delay lines are not read (the history before
+      t = 0 is the settled one at x0), and the pools' absolute tolerance is scaled to their
+      unit (:func:`armocp.spinal_fixed.tolerance_scale`).  CVODES integrates the loop's ODE,
+      with its Padé delay lines.
     - ``rtol``, ``atol``: integrator tolerances (defaults 1e-6, 1e-6: joint angles within about
       1e-5 rad of a rtol 1e-10 run over the Fig. 7 set-up, twice as fast as atol 1e-8); ``chunk`` (s): the run is integrated in pieces
       of this length so that a failure keeps the samples before it and ``progress`` can
@@ -297,14 +304,23 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
                 "atol": atol, "config": arm.config, "muscles": arm.muscles, "joints": arm.joints,
                 "massless": arm.massless, "compiled": ode_function is not None or method == "rosenbrock",
                 "integrator": INTEGRATORS[method], "Lce0": {m: arm.muscle[m].L0 for m in arm.muscles}}
-    session = None
+    session, x_names = None, list(arm.x_names)
     if method == "rosenbrock":  # one compiled stepper per arm; this call's step sizes and statistics
         from .rosenbrock import Session, stepper
 
-        session = Session(stepper(arm), rtol=rtol, atol=atol, max_steps=max_steps)
+        if getattr(arm, "is_open", True):
+            session = Session(stepper(arm), rtol=rtol, atol=atol, max_steps=max_steps)
+        else:  # a closed spinal loop: its conduction delays exact, read from the run's history
+            from . import spinal_fixed
+
+            session = Session(spinal_fixed.exact_stepper(arm), rtol=rtol,
+                              atol=atol * spinal_fixed.tolerance_scale(arm), max_steps=max_steps)
+            session.start_history(spinal_fixed.initial_history(arm, x0, U[0]))
+            x_names = spinal_fixed.exact_states(arm)
+            settings["delays"] = "exact: read from the run's own history (method of steps), no delay lines"
         settings["integrator"] = session.describe()
-    X = np.full((len(t_grid), arm.nx), np.nan)
-    X[0] = x0
+    X = np.full((len(t_grid), len(x_names)), np.nan)
+    X[0] = x0[:len(x_names)]
     Z = np.zeros((len(t_grid), arm.nz))  # massless: the algebraic fascicle velocities (L0/s)
     if arm.massless:
         Z[0] = _consistent_z(arm, x0, U[0])
@@ -336,7 +352,7 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         same_ode = ode_function is None or compiled is True
         key = ("integrators", method, rtol, atol, max_steps, compiled is True)
         cache = arm.derived(key, dict) if same_ode and hasattr(arm, "derived") else {}
-    run = run_pieces(dae, x0, pieces, z0=Z[0] if arm.massless else None, input_name="u", on_piece=report,
+    run = run_pieces(dae, X[0], pieces, z0=Z[0] if arm.massless else None, input_name="u", on_piece=report,
                      cache=cache, build=build, method=method, rtol=rtol, atol=atol, max_steps=max_steps,
                      linear_solver="csparse", name="arm_sim")
     for k in range(run.done):
@@ -354,7 +370,7 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         j = bounds[run.done][1]
         message = (f"integrator {method} failed between t = {t_grid[i]:.4f} s and {t_grid[j]:.4f} s "
                    f"(state at {t_grid[i]:.4f} s: " + ", ".join(
-                       f"{n}={X[i, k]:.4g}" for k, n in enumerate(arm.x_names[: 2 * arm.nq])) +
+                       f"{n}={X[i, k]:.4g}" for k, n in enumerate(x_names[: 2 * arm.nq])) +
                    f"): {run.failure}")
     if bar is not None:
         bar.refresh()  # tqdm skips updates closer than its minimum interval: show where the run ended
@@ -368,10 +384,10 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         Y = np.asarray(arm.h_dae.map(done)(X.T, Z.T, U.T)).T
     else:
         Y = session.outputs(X, U) if session is not None else np.asarray(arm.h.map(done)(X.T, U.T)).T
-    units = {n: arm.unit(n) for n in [*arm.y_names, *arm.x_names]}
+    units = {n: arm.unit(n) for n in [*arm.y_names, *x_names]}
     units.update({n: "1" for n in arm.u_names})
     units["t"] = "s"
-    result = SimResult(t, X, U, Y, list(arm.x_names), list(arm.u_names), list(arm.y_names), units, settings,
+    result = SimResult(t, X, U, Y, x_names, list(arm.u_names), list(arm.y_names), units, settings,
                        stats, status, message)
     if status != "ok":
         err = (Interrupted if status == "interrupted" else SolverError)(message)

@@ -25,9 +25,11 @@ Antagonists and synergists come from the signs of the moment arms (:func:`muscle
 Gains, thresholds, time constants, velocities and distances are in
 ``armocp/data/spinal.toml`` with their sources.
 
-Delays: in the ODE (CVODES, ``export_c``) each delayed signal passes through a
-Padé approximant of exp(-s delta) (:class:`DelayLine`); exactly, with ring buffers of past
-values, in the fixed-step runs of :mod:`armocp.spinal_fixed` and its generated C.
+Delays: in the ODE (CVODES, steady states, optimal control, ``export_c``) each delayed signal
+passes through a Padé approximant of exp(-s delta) (:class:`DelayLine`); exactly in
+:func:`armocp.simulate`'s default (adaptive RODAS4 reading the delayed signals from the run's
+own history, :func:`armocp.spinal_fixed.exact_stepper`) and, with ring buffers of past values,
+in the fixed-step runs of :mod:`armocp.spinal_fixed` and its generated C.
 
 ``ClosedLoopArm(arm, "open")`` is the open-loop arm itself (the same Functions and
 expressions, so results are bit-identical); other presets add states (delay lines,

@@ -1,5 +1,6 @@
 """Exact conduction delays for a :class:`~armocp.spinal.ClosedLoopArm`: fixed-step runs with
-ring buffers of past afferent rates and motoneuron outputs, in Python and as generated C.
+ring buffers of past afferent rates and motoneuron outputs, in Python and as generated C, and
+the model of the adaptive integrator's exact-delay runs (:func:`exact_stepper`).
 
 The loop without its delays (:meth:`ClosedLoopArm.core`) is an ODE in s = [arm state;
 interneuron pools] with the delayed signals as parameters held over each step::
@@ -63,6 +64,49 @@ class _Loop(Derived):
 def _loop(closed) -> _Loop:
     """The delay-free loop of ``closed``, built once per arm object (kept with it)."""
     return closed.derived("delay-free loop", lambda: _Loop(closed))
+
+
+def exact_stepper(closed):
+    """The compiled adaptive integrator (:class:`armocp.rosenbrock.Stepper`, RODAS4 in generated
+    C) of ``closed`` with its delays exact: the states are the arm's and the pools' (no delay
+    lines), the inputs ``closed.u_names`` followed by the delayed afferent rates and motoneuron
+    outputs, which the driver reads from the run's own history (the method of steps), with
+    each signal's conduction delay.  Outputs: ``closed.y_names``.  Built once per arm object."""
+    from .rosenbrock import Stepper
+
+    loop = _loop(closed)
+
+    def build():
+        s, p = loop.dae["x"], loop.dae["p"]
+        r_now, mn, y = loop.signals(s, p)
+        delays = [closed.delays[a][m] for a, m in loop.aff] + [closed.delays["efferent"][m] for m in closed.muscles]
+        return Stepper(f"armocp_{loop.config}", s, p, loop.dae["ode"], outputs=y,
+                       delayed=(ca.vertcat(r_now, mn), delays))
+
+    return closed.derived(("rosenbrock", "exact delays"), build)
+
+
+def exact_states(closed) -> list[str]:
+    """The states of an exact-delay run: the arm's and the pools' (``closed.x_names`` without
+    the delay lines)."""
+    return list(closed.x_names[:_loop(closed).ns])
+
+
+def initial_history(closed, x0, u0) -> np.ndarray:
+    """The delayed signals before t = 0 of an exact-delay run from ``x0`` (a closed-loop state)
+    with inputs ``u0``: the settled afferent rates and motoneuron outputs at x0's arm and pool
+    part, in :func:`exact_stepper`'s order."""
+    loop = _loop(closed)
+    r0, mn0 = _initial_signals(loop, np.asarray(x0, float)[:loop.ns], np.asarray(u0, float))
+    return np.r_[r0, mn0]
+
+
+def tolerance_scale(closed) -> np.ndarray:
+    """Per state of an exact-delay run, the factor of the absolute tolerance: a rate in pulses/s
+    (the interneuron pools) is measured against ``[tolerance] rate_scale_pps`` of spinal.toml,
+    as the arm's states of order one are against 1; every other state 1."""
+    scale = closed.data["tolerance"]["rate_scale_pps"]
+    return np.array([scale if closed.unit(n) == "pulses/s" else 1.0 for n in exact_states(closed)])
 
 
 def _check_h(closed, h):

@@ -224,11 +224,14 @@ def closed_loop_cost(presets=("stretch_reflex", "full"), repeat=3):
     5 ms, default Rosenbrock path) with the spinal circuits closed: each closed loop starts in
     the open arm's settled state with the same excitations 0.3 (descending drives from
     ``ClosedLoopArm.descending_for``), so only the feedback differs.  Prints per preset the
-    states, CPU time (median of ``repeat`` after a warm-up), step attempts (accepted +
-    rejected), f evaluations, CPU per attempt, and the ratios to the open arm; the issue's
-    target is CPU (or wall) time <= 2x the open arm's."""
+    states integrated, CPU time (median of ``repeat`` after a warm-up), step attempts (accepted +
+    rejected), f evaluations, CPU per attempt, and the ratios to the open arm; the target is
+    CPU (or wall) time <= 2x the open arm's.  The default path runs the delays exactly (read
+    from the run's history); for comparison, each loop's ODE with its Padé delay lines on the
+    same driver (``Padé lines``: what the default was before exact delays)."""
     import os
 
+    from armocp.rosenbrock import Session, stepper
     from armocp.spinal import ClosedLoopArm
 
     arm = VirtualArm("va6")
@@ -247,14 +250,28 @@ def closed_loop_cost(presets=("stretch_reflex", "full"), repeat=3):
             res = simulate(closed, T_END, u, x0, dt=DT)
             cpus.append(time.process_time() - c)
             walls.append(time.perf_counter() - w)
-        cpu, wall, s = statistics.median(cpus), statistics.median(walls), res.stats
-        attempts = s["n_steps"] + s["n_rejected"]
-        row = {"cpu": cpu, "attempts": attempts, "f": s["n_fevals"], "per": cpu / attempts}
-        base = base or row
-        print(f"  {preset:15s} {closed.nx:4d} states  {cpu * 1e3:7.1f} ms CPU ({wall * 1e3:7.1f} ms wall)  "
-              f"steps {s['n_steps']:4d}; {s['n_rejected']:3d} rejected  f evals {s['n_fevals']:5d}  "
-              f"{row['per'] * 1e6:5.1f} us/attempt (CPU)  x open: time {cpu / base['cpu']:.2f}, attempts "
-              f"{attempts / base['attempts']:.2f}, cost per attempt {row['per'] / base['per']:.2f}")
+        rows = [(preset, res.x.shape[1], statistics.median(cpus), statistics.median(walls), res.stats)]
+        if not closed.is_open:  # the ODE with its delay lines on the same driver, one call
+            grid = np.linspace(0.0, T_END, int(round(T_END / DT)) + 1)
+            pade = Session(stepper(closed), rtol=1e-6, atol=1e-6, max_steps=100000)
+            pade.run(x0, u, grid)
+            cpus, walls = [], []
+            for _ in range(repeat):
+                pade = Session(stepper(closed), rtol=1e-6, atol=1e-6, max_steps=100000)
+                w, c = time.perf_counter(), time.process_time()
+                pade.run(x0, u, grid)
+                cpus.append(time.process_time() - c)
+                walls.append(time.perf_counter() - w)
+            rows.append((f"{preset}, Padé lines", closed.nx, statistics.median(cpus), statistics.median(walls),
+                         pade.stats))
+        for label, nx, cpu, wall, s in rows:
+            attempts = s["n_steps"] + s["n_rejected"]
+            row = {"cpu": cpu, "attempts": attempts, "f": s["n_fevals"], "per": cpu / attempts}
+            base = base or row
+            print(f"  {label:27s} {nx:4d} states  {cpu * 1e3:7.1f} ms CPU ({wall * 1e3:7.1f} ms wall)  "
+                  f"steps {s['n_steps']:4d}; {s['n_rejected']:3d} rejected  f evals {s['n_fevals']:5d}  "
+                  f"{row['per'] * 1e6:5.1f} us/attempt (CPU)  x open: time {cpu / base['cpu']:.2f}, attempts "
+                  f"{attempts / base['attempts']:.2f}, cost per attempt {row['per'] / base['per']:.2f}")
 
 
 def main():
