@@ -532,15 +532,16 @@ def stepper(arm) -> Stepper:
     return arm.derived(("rosenbrock", "stepper"), build) if hasattr(arm, "derived") else build()
 
 
-def default_method(arm) -> str:
-    """``"rosenbrock"`` when ``arm``'s compiled integrator is (or can be) built; otherwise
-    ``"cvodes"``, with a RuntimeWarning naming the reason (no C compiler, an unwritable
-    cache, a compiler error; remembered per arm, so later calls do not retry the build)."""
+def default_method(arm, build=None) -> str:
+    """``"rosenbrock"`` when ``arm``'s compiled integrator (``build()``, default
+    :func:`stepper`) is (or can be) built; otherwise ``"cvodes"``, with a RuntimeWarning naming
+    the reason (no C compiler, an unwritable cache, a compiler error; remembered per arm, so
+    later calls do not retry the build)."""
     known = arm.derived(("rosenbrock", "unavailable"), dict) if hasattr(arm, "derived") else {}
     reason = known.get("reason")
     if reason is None:
         try:
-            stepper(arm)
+            (build or (lambda: stepper(arm)))()
             return "rosenbrock"
         except BuildError as exc:
             reason = known["reason"] = str(exc)

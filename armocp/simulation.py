@@ -275,7 +275,7 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
     if method is None and not arm.massless and compiled is False:
         from .rosenbrock import default_method
 
-        method = default_method(arm)
+        method = default_method(arm, lambda: _rosenbrock_stepper(arm))
     method = method or ("idas" if arm.massless else "cvodes")
     if method not in INTEGRATORS:
         raise ParameterError(f"method {method!r}: expected one of {list(INTEGRATORS)}")
@@ -306,14 +306,14 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
                 "integrator": INTEGRATORS[method], "Lce0": {m: arm.muscle[m].L0 for m in arm.muscles}}
     session, x_names = None, list(arm.x_names)
     if method == "rosenbrock":  # one compiled stepper per arm; this call's step sizes and statistics
-        from .rosenbrock import Session, stepper
+        from .rosenbrock import Session
 
         if getattr(arm, "is_open", True):
-            session = Session(stepper(arm), rtol=rtol, atol=atol, max_steps=max_steps)
+            session = Session(_rosenbrock_stepper(arm), rtol=rtol, atol=atol, max_steps=max_steps)
         else:  # a closed spinal loop: its conduction delays exact, read from the run's history
             from . import spinal_fixed
 
-            session = Session(spinal_fixed.exact_stepper(arm), rtol=rtol,
+            session = Session(_rosenbrock_stepper(arm), rtol=rtol,
                               atol=atol * spinal_fixed.tolerance_scale(arm), max_steps=max_steps)
             session.start_history(spinal_fixed.initial_history(arm, x0, U[0]))
             x_names = spinal_fixed.exact_states(arm)
@@ -394,6 +394,18 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
         err.result = result
         raise err
     return result
+
+
+def _rosenbrock_stepper(arm):
+    """The compiled integrator simulate runs on the Rosenbrock path: the arm's ODE, or for a
+    closed spinal loop the loop with its delays exact (no delay lines)."""
+    if getattr(arm, "is_open", True):
+        from .rosenbrock import stepper
+
+        return stepper(arm)
+    from . import spinal_fixed
+
+    return spinal_fixed.exact_stepper(arm)
 
 
 def _pieces_of(t_grid, U, chunk):

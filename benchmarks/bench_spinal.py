@@ -5,13 +5,14 @@ approximation's error against exact delays, and the equilibria's eigenvalues per
     python benchmarks/bench_spinal.py --part simulate|cost|delays|stability|deafferentation
 
 - simulate: the bench_simulate set-up (va6, 2 s, constant drive 0.3, gamma 0.3, rtol 1e-6) on
-  the default path (Rosenbrock in C) and on CVODES with the compiled ODE, for the open arm and
-  the closed loops stretch_reflex and full (descending drive 0.3: the loops' own excitations).
+  the default path (Rosenbrock in C, the delays exact) and on CVODES with the compiled ODE
+  (the delays as Padé lines), for the open arm and the closed loops stretch_reflex and full
+  (descending drive 0.3: the loops' own excitations).
 - cost: where the closed loop's extra simulation time goes, on the default Rosenbrock path
   (the bench_simulate set-up, each loop started in the open arm's settled state with
-  excitations 0.3): per variant of ``full`` (Padé order 1, 2, 4; each pathway removed in
-  turn) the states, step attempts (accepted + rejected), f evaluations and CPU time per
-  attempt.  Step attempts are what load does not change; each variant compiles once.
+  excitations 0.3): per variant of ``full`` (each pathway removed in turn) the states, step
+  attempts (accepted + rejected), f evaluations and CPU time per attempt.  Step attempts are
+  what load does not change; each variant compiles once.
 - delays: a 1.5 N m, 50 ms extending elbow pulse on the arm holding the README's posture
   (descending 0.2): the agonist's (BS) reflex excitation, Padé order 1..8 in the ODE (CVODES
   rtol 1e-8) against the exact delays of the 1 ms fixed-step run (ring buffers); peak rise and
@@ -63,7 +64,7 @@ def bench_simulate():
             cpu = min(cpus)
             key = "CVODES, compiled ODE" if compiled else "default (Rosenbrock)"
             base.setdefault(key, cpu)
-            print(f"va6 {preset:15s} {key:21s}: {closed.nx} states, build {build:.2f} s, 2 s simulation "
+            print(f"va6 {preset:15s} {key:21s}: {res.x.shape[1]} states, build {build:.2f} s, 2 s simulation "
                   f"{cpu * 1e3:.1f} ms CPU ({res.stats['n_steps']} steps), {cpu / base[key]:.2f}x the open arm "
                   f"(load average {os.getloadavg()[0]:.1f})")
 
@@ -71,13 +72,12 @@ def bench_simulate():
 def bench_cost():
     arm = VirtualArm("va6")
     q0 = np.array([60 * DEG, 80 * DEG])
-    variants = [("open", {}, {}), ("stretch_reflex", {}, {}), ("full", {}, {})]
-    variants += [("full", {}, {"delay_order": k}) for k in (1, 2)]
-    variants += [("full", {p: {"gain": 0.0}}, {}) for p in spinal.PATHWAYS]
+    variants = [("open", {}), ("stretch_reflex", {}), ("full", {})]
+    variants += [("full", {p: {"gain": 0.0}}) for p in spinal.PATHWAYS]
     print("variant                          states  attempts (rejected)  f evals  CPU ms  us/attempt  attempts x open")
     base = None
-    for preset, pathways, opts in variants:
-        closed = ClosedLoopArm(arm, preset, pathways=pathways, **opts)
+    for preset, pathways in variants:
+        closed = ClosedLoopArm(arm, preset, pathways=pathways)
         d, x0 = closed.descending_for(q0, np.full(len(arm.muscles), 0.3), 0.3, 0.3)
         u = closed.inputs(d, 0.3, 0.3)
         simulate(closed, 2.0, u, x0)  # warm-up: compile or load
@@ -89,8 +89,8 @@ def bench_cost():
         s = res.stats
         attempts = s["n_steps"] + s["n_rejected"]
         base = base or attempts
-        label = preset + "".join(f" without {p}" for p in pathways) + "".join(f" Padé order {v}" for v in opts.values())
-        print(f"{label:32s} {closed.nx:6d}  {attempts:8d} ({s['n_rejected']:4d})  {s['n_fevals']:8d}  "
+        label = preset + "".join(f" without {p}" for p in pathways)
+        print(f"{label:32s} {res.x.shape[1]:6d}  {attempts:8d} ({s['n_rejected']:4d})  {s['n_fevals']:8d}  "
               f"{min(cpu) * 1e3:6.1f}  {min(cpu) / attempts * 1e6:10.1f}  {attempts / base:14.2f}", flush=True)
 
 
