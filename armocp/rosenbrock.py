@@ -22,7 +22,9 @@ The four functions (and the outputs h) are compiled once per machine into one sh
 instructions where the CPU has them, :func:`model_opt`), the driver into another, and loaded with ctypes;
 :func:`stepper` builds them once per arm and process.  Inputs are constant within a call: a
 change of input is a new call (a restart of the one-step method: no history to discard), never
-a rebuild.  A :class:`Session` keeps one driver session for a simulation: its work space, f and
+a rebuild.  A model may also have delayed inputs, its own signals some time ago (a closed spinal
+loop's conduction delays), which the driver reads from the run's own history (``Stepper(...,
+delayed=)``, the method of steps; that history survives input changes).  A :class:`Session` keeps one driver session for a simulation: its work space, f and
 J at the current state, the controller's history and the last step, so that a chunk continuing
 the previous one with the same inputs is integrated as one call with it (steps cross the chunk
 boundary; the outputs there come from the continuous extension).
@@ -373,7 +375,10 @@ class Stepper:
     ``name`` prefixes the C symbols and names the cached model library (the driver is one
     library for every model); ``outputs``: optional SX expressions y(x, u), compiled too
     (:meth:`outputs`); ``opt``: the model library's compiler flags (default
-    :func:`model_opt`, chosen for this CPU).  Raises :class:`~armocp.errors.BuildError` when it
+    :func:`model_opt`, chosen for this CPU); ``delayed``: ``(signals, delays)`` for a model
+    whose last ``len(delays)`` inputs are its own signals ``signals(x, u)`` (SX) taken
+    ``delays`` seconds ago, read by the driver from the run's history (:class:`Session` with
+    :meth:`Session.start_history`).  Raises :class:`~armocp.errors.BuildError` when it
     cannot be compiled (no C compiler, an unwritable cache, a compiler error)."""
 
     def __init__(self, name: str, x: ca.SX, u: ca.SX, ode: ca.SX, outputs: ca.SX | None = None,

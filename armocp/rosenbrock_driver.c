@@ -121,7 +121,7 @@ typedef struct {
 } work_t;
 
 /* the history of the delayed signals: a ring of accepted steps, each [t0, t1] with the
- * signals at the four nodes (n_keep entries from `head`) */
+ * signals at the four nodes (`count` entries from `head`) */
 typedef struct {
   int cap, head, count;
   double *t0, *t1, *v;                      /* v: cap x 4 x nd */

@@ -92,3 +92,27 @@ def test_exact_delay_run_from_a_settled_loop_stays_settled():
     hist = spinal_fixed.initial_history(closed, x, u)
     y0 = closed.outputs(x, u)
     assert np.allclose(hist[:len(closed.muscles)], [y0[f"{m}.Ia"] for m in closed.muscles], rtol=1e-12)
+
+
+def test_stretch_reflex_to_a_torque_pulse_with_exact_delays_is_the_limit_of_pade_lines():
+    """The README's reflex experiment (a 1.5 N m, 50 ms extending elbow pulse on the arm holding
+    its posture): inputs that change mid-run restart the one-step method but keep the delayed
+    signals' history.  The loop with Padé lines of rising order on CVODES at 1e-10 approaches
+    the exact-delay run (the approximants' own error: order 6 to 8 moves the reflex excitation
+    by 5e-6), and the exact run's tolerance error is 1e-9."""
+    arm = armocp.VirtualArm("va6", smooth=20)
+    closed = ClosedLoopArm(arm, "stretch_reflex", perturbation=True)
+    t = np.round(np.arange(0.0, 0.2 + 1e-9, 0.001), 12)
+    x, u = reflex.posture(closed, reflex.POSTURE, 0.2, 0.3, 0.3)
+    U = reflex.pulse_inputs(closed, u, t, [(0.02, 0.05, -1.5)])
+    res = simulate(closed, 0.2, [(0.0, u), (0.02, U[20]), (0.07, u)], x, t_grid=t, rtol=1e-9, atol=1e-9)
+    gap = {}
+    for order in (6, 10):
+        ref = ClosedLoopArm(arm, "stretch_reflex", perturbation=True, delay_order=order)
+        x_ref, u_ref = reflex.posture(ref, reflex.POSTURE, 0.2, 0.3, 0.3)
+        U_ref = reflex.pulse_inputs(ref, u_ref, t, [(0.02, 0.05, -1.5)])
+        y_ref = reflex.response(ref, t, reflex.integrate(ref, t, U_ref, x_ref, rtol=1e-10, atol=1e-10), U_ref)
+        assert np.max(y_ref["BS.mn"]) - y_ref["BS.mn"][0] > 0.01  # the reflex fires
+        gap[order] = np.max(np.abs(res["BS.mn"] - y_ref["BS.mn"]))
+        assert np.max(np.abs(res["elbow.q"] - y_ref["elbow.q"])) < 1e-8
+    assert gap[10] < gap[6] / 5 and gap[10] < 1e-6
