@@ -401,9 +401,10 @@ class Stepper:
             self.nd = self.delays.size
             if signals.numel() != self.nd or self.nd > self.nu:
                 raise ParameterError(f"{signals.numel()} delayed signals and {self.nd} delays for {self.nu} inputs")
-            du = ca.SX.sym("du", self.nu)
-            fns["ft"] = ca.Function(self.name + "_ros_ft", [x, u, du], [ca.jtimes(ode, u, du)],
-                                    ["x", "u", "du"], ["ft"], {"cse": True})
+            rates = ca.SX.sym("rates", self.nd)  # df/dt = (df/du_delayed) (d/dt u_delayed)
+            ft = ca.jtimes(ode, u[self.nu - self.nd:], rates)
+            fns["ft"] = ca.Function(self.name + "_ros_ft", [x, u, rates], [ft], ["x", "u", "rates"], ["ft"],
+                                    {"cse": True})
             signals = rewrite_powers([x, u], [signals])[0]
             fns["sig"] = ca.Function(self.name + "_ros_sig", [x, u], [signals], ["x", "u"], ["s"], {"cse": True})
         sources = {}

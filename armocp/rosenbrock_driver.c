@@ -80,7 +80,7 @@ typedef struct {
                                       (factors, b) -> (I - c J)^-1 b;  (x, u) -> outputs y (or 0) */
   casadi_work fj_work, f_work, lu_work, solve_work, h_work;
   int nd;                          /* delayed inputs: the last nd of the nu inputs (0: none) */
-  casadi_fn ft, sig;               /* (x, u, du) -> (df/du) du;  (x, u) -> the nd signals now */
+  casadi_fn ft, sig;               /* (x, u, r) -> (df/du_delayed) r;  (x, u) -> the nd signals now */
   casadi_work ft_work, sig_work;
 } ros_model;
 
@@ -149,7 +149,7 @@ typedef struct {
   int n_acc, reject, first;
   history hist;       /* delayed inputs (md->nd > 0) */
   double abs_end;     /* absolute time at which the last call ended */
-  double *du, *ftv, *xn;  /* work: ds/dt as an input direction, df/dt, a node's state */
+  double *du, *ftv, *xn;  /* work: the delayed inputs' rates (nd), df/dt, a node's state */
   int ft_ready;           /* ftv holds df/dt at the current step's start */
   int chained;            /* the last step pushed ends where the next starts, with the same inputs */
 } ros_session;
@@ -285,11 +285,9 @@ static void delayed_values(const ros_session *s, double t, double *out, double *
   }
 }
 
-/* the delayed inputs at absolute time t into p's last nd entries (du: their rates into du's
- * last nd entries, or 0) */
+/* the delayed inputs at absolute time t into p's last nd entries (du: their rates, or 0) */
 static void fill_delayed(ros_session *s, double t, double *du) {
-  const int off = s->md->nu - s->md->nd;
-  delayed_values(s, t, s->u + off, du ? du + off : 0);
+  delayed_values(s, t, s->u + s->md->nu - s->md->nd, du);
 }
 
 /* the delayed inputs at absolute time t (nd values) */
@@ -411,8 +409,8 @@ ros_session *armocp_ros_open(const ros_model *md, int method, const double *opt,
   s->wk.arg = malloc(sz_arg * sizeof *s->wk.arg);
   s->wk.res = malloc(sz_res * sizeof *s->wk.res);
   s->wk.iw = malloc((sz_iw + 1) * sizeof *s->wk.iw);
-  s->mem = malloc((sz_w + 1 + (16 + MAX_STAGES) * (size_t)NX + 2 * (size_t)md->nu + 2 * (size_t)md->nnz_j
-                   + md->nnz_lu + 2 * (size_t)nd) * sizeof *s->mem);
+  s->mem = malloc((sz_w + 1 + (14 + MAX_STAGES) * (size_t)NX + md->nu + 2 * (size_t)md->nnz_j
+                   + md->nnz_lu + 3 * (size_t)nd) * sizeof *s->mem);
   if (nd > 0) {
     s->hist.cap = 64;
     s->hist.t0 = malloc(s->hist.cap * sizeof *s->hist.t0);
@@ -434,8 +432,7 @@ ros_session *armocp_ros_open(const ros_model *md, int method, const double *opt,
   s->atol = s->lu + md->nnz_lu;
   memcpy(s->atol, atol, NX * sizeof *s->atol);
   s->ftv = s->atol + NX; s->xn = s->ftv + NX; s->du = s->xn + NX;
-  memset(s->du, 0, md->nu * sizeof *s->du);
-  s->hist.delays = s->du + md->nu; s->hist.initial = s->hist.delays + nd;
+  s->hist.delays = s->du + nd; s->hist.initial = s->hist.delays + nd;
   /* x_new from the last stage's argument: m_j = a_{s-1,j} (j < s-1), m_{s-1} = 1 */
   s->x1_from_arg = tb->s > 1 && tb->newf[tb->s - 1] && tb->m[tb->s - 1] == 1.0;
   for (j = 0; j < tb->s - 1 && s->x1_from_arg; ++j) s->x1_from_arg = tb->m[j] == tb->a[tb->s - 1][j];

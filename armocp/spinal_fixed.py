@@ -105,8 +105,11 @@ def tolerance_scale(closed) -> np.ndarray:
     """Per state of an exact-delay run, the factor of the absolute tolerance: a rate in pulses/s
     (the interneuron pools) is measured against ``[tolerance] rate_scale_pps`` of spinal.toml,
     as the arm's states of order one are against 1; every other state 1."""
-    scale = closed.data["tolerance"]["rate_scale_pps"]
-    return np.array([scale if closed.unit(n) == "pulses/s" else 1.0 for n in exact_states(closed)])
+    def build():
+        scale = closed.data["tolerance"]["rate_scale_pps"]
+        return np.array([scale if closed.unit(n) == "pulses/s" else 1.0 for n in exact_states(closed)])
+
+    return closed.derived(("rosenbrock", "tolerance scale"), build).copy()
 
 
 def _check_h(closed, h):
