@@ -2,7 +2,7 @@
 approximation's error against exact delays, and the equilibria's eigenvalues per preset.
 
     python benchmarks/bench_spinal.py            # all three parts
-    python benchmarks/bench_spinal.py --part simulate|cost|delays|stability|deafferentation
+    python benchmarks/bench_spinal.py --part simulate|cost|accuracy|delays|stability|deafferentation
 
 - simulate: the bench_simulate set-up (va6, 2 s, constant drive 0.3, gamma 0.3, rtol 1e-6) on
   the default path (Rosenbrock in C, the delays exact) and on CVODES with the compiled ODE
@@ -13,6 +13,12 @@ approximation's error against exact delays, and the equilibria's eigenvalues per
   excitations 0.3): per variant of ``full`` (each pathway removed in turn) the states, step
   attempts (accepted + rejected), f evaluations and CPU time per attempt.  Step attempts are
   what load does not change; each variant compiles once.
+- accuracy: the bench_simulate set-up (2 s) on the default path (the delays exact) against the
+  loop with Padé lines of order 8 on CVODES at rtol = atol = 1e-10, for stretch_reflex and
+  full: the driver's step attempts and CPU (one call over the 2 s, no simulate around it) and
+  the largest differences of the joint angles, motoneuron excitations and Ia rates; variants:
+  the Padé-line ODE on the same driver, the pools' tolerance unscaled, and rtol = atol of
+  1e-6, 5e-7, 3e-7 (a work-precision comparison); the open arm against CVODES at 1e-10.
 - delays: a 1.5 N m, 50 ms extending elbow pulse on the arm holding the README's posture
   (descending 0.2): the agonist's (BS) reflex excitation, Padé order 1..8 in the ODE (CVODES
   rtol 1e-8) against the exact delays of the 1 ms fixed-step run (ring buffers); peak rise and
@@ -92,6 +98,67 @@ def bench_cost():
         label = preset + "".join(f" without {p}" for p in pathways)
         print(f"{label:32s} {res.x.shape[1]:6d}  {attempts:8d} ({s['n_rejected']:4d})  {s['n_fevals']:8d}  "
               f"{min(cpu) * 1e3:6.1f}  {min(cpu) / attempts * 1e6:10.1f}  {attempts / base:14.2f}", flush=True)
+
+
+def bench_accuracy():
+    from armocp import spinal_fixed
+    from armocp.rosenbrock import Session, stepper
+
+    arm = VirtualArm("va6")
+    q0 = np.array([60 * DEG, 80 * DEG])
+    grid = np.round(np.linspace(0.0, 2.0, 401), 12)
+
+    def driver(st, x0, u, atol, tol, history=None):
+        """One call over the 2 s: (session, CPU s of the best of 3, states)."""
+        best = None
+        for _ in range(3):
+            s = Session(st, rtol=tol, atol=atol, max_steps=100000)
+            if history is not None:
+                s.start_history(history)
+            c = time.process_time()
+            r = s.run(x0, u, grid)
+            cpu = time.process_time() - c
+            best = cpu if best is None else min(best, cpu)
+        return s, best, r.x
+
+    def report(label, s, cpu, errors):
+        attempts = s.stats["n_steps"] + s.stats["n_rejected"]
+        print(f"{label:58s} attempts {attempts:5d} ({s.stats['n_rejected']:4d})  CPU {cpu * 1e3:6.1f} ms  "
+              + "  ".join(f"{k} {v:.1e}" for k, v in errors.items()), flush=True)
+
+    open_loop = ClosedLoopArm(arm)
+    d, x0 = open_loop.descending_for(q0, np.full(len(arm.muscles), 0.3), 0.3, 0.3)
+    u = np.asarray(open_loop.inputs(d, 0.3, 0.3), float)
+    U = np.tile(u, (len(grid), 1))
+    X_ref = reflex.integrate(open_loop, grid, U, x0, rtol=1e-10, atol=1e-10)
+    s, cpu, X = driver(stepper(arm), np.asarray(x0, float), u, 1e-6, 1e-6)
+    report("open, rtol = atol = 1e-6", s, cpu, {"q (rad)": np.max(np.abs(X[:, :2] - X_ref[:, :2]))})
+    for preset in ("stretch_reflex", "full"):
+        closed, ref = ClosedLoopArm(arm, preset), ClosedLoopArm(arm, preset, delay_order=8)
+        d, x0 = closed.descending_for(q0, np.full(len(arm.muscles), 0.3), 0.3, 0.3)
+        _, x0_ref = ref.descending_for(q0, np.full(len(arm.muscles), 0.3), 0.3, 0.3)
+        u = np.asarray(closed.inputs(d, 0.3, 0.3), float)
+        U = np.tile(u, (len(grid), 1))
+        X_ref = reflex.integrate(ref, grid, U, x0_ref, rtol=1e-10, atol=1e-10)
+        y_ref = dict(zip(ref.y_names, np.asarray(ref.h.map(len(grid))(X_ref.T, U.T))))
+
+        def errors(s, X):
+            y = dict(zip(closed.y_names, s.outputs(X, U).T))
+            return {"q (rad)": max(np.max(np.abs(y[n] - y_ref[n])) for n in ("shoulder.q", "elbow.q")),
+                    "mn": max(np.max(np.abs(y[f"{m}.mn"] - y_ref[f"{m}.mn"])) for m in closed.muscles),
+                    "Ia (pps)": max(np.max(np.abs(y[f"{m}.Ia"] - y_ref[f"{m}.Ia"])) for m in closed.muscles)}
+
+        s, cpu, X = driver(stepper(closed), np.asarray(x0, float), u, 1e-6, 1e-6)
+        report(f"{preset}, Padé lines (order 4), 1e-6", s, cpu, errors(s, X))
+        st = spinal_fixed.exact_stepper(closed)
+        scale, hist = spinal_fixed.tolerance_scale(closed), spinal_fixed.initial_history(closed, x0, u)
+        xs = np.asarray(x0, float)[:st.nx]
+        for tol in (1e-6, 5e-7, 3e-7):
+            for label, sc in (("pools' atol scaled (default)", scale), ("pools' atol unscaled", np.ones(st.nx))):
+                if label.endswith("unscaled") and np.all(scale == 1.0):
+                    continue  # no pools: the same run
+                s, cpu, X = driver(st, xs, u, tol * sc, tol, hist)
+                report(f"{preset}, exact, {label}, {tol:.0e}", s, cpu, errors(s, X))
 
 
 def bench_delays():
@@ -177,10 +244,11 @@ def _report(preset, name, s):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--part", choices=["simulate", "cost", "delays", "stability", "deafferentation"])
+    parser.add_argument("--part", choices=["simulate", "cost", "accuracy", "delays", "stability", "deafferentation"])
     args = parser.parse_args()
-    for part, fn in (("simulate", bench_simulate), ("cost", bench_cost), ("delays", bench_delays),
-                     ("stability", bench_stability), ("deafferentation", bench_deafferentation)):
+    for part, fn in (("simulate", bench_simulate), ("cost", bench_cost), ("accuracy", bench_accuracy),
+                     ("delays", bench_delays), ("stability", bench_stability),
+                     ("deafferentation", bench_deafferentation)):
         if args.part in (None, part):
             print(f"--- {part}")
             fn()
