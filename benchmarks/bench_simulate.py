@@ -228,7 +228,8 @@ def closed_loop_cost(presets=("stretch_reflex", "full"), repeat=3):
     rejected), f evaluations, CPU per attempt, and the ratios to the open arm; the target is
     CPU (or wall) time <= 2x the open arm's.  The default path runs the delays exactly (read
     from the run's history); for comparison, each loop's ODE with its Padé delay lines on the
-    same driver (``Padé lines``: what the default was before exact delays)."""
+    same driver (``Padé lines``), as one driver call: without simulate's own work (about 3 ms),
+    which the other rows include."""
     import os
 
     from armocp.rosenbrock import Session, stepper
