@@ -61,8 +61,10 @@ VELOCITY_KEY = {"Ia": "group_I_m_per_s", "Ib": "group_I_m_per_s", "II": "group_I
 POOL = {"Ia_recip": "IaIN", "Ib_inh": "IbIN", "II_exc": "IIIN", "renshaw": "RC"}
 TAU_KEY = {"IaIN": "tau_Ia_s", "IbIN": "tau_Ib_s", "IIIN": "tau_II_s", "RC": "tau_renshaw_s"}
 #: default order of the Padé delay approximant: the lowest whose stretch-reflex peak error
-#: has reached the plateau of higher orders (9.3e-6 against the exact delays, 0.02 %; onset
-#: within 0.74 ms, 0.65 ms of which is the fixed-step reference's sampling); measured by
+#: has reached the plateau of higher orders against the 1 ms fixed-step exact run (9.3e-6,
+#: 0.02 %: that run's own error; onset within 0.74 ms, 0.65 ms of which is its sampling);
+#: against the adaptive integrator's exact delays at rtol 1e-10 the peak is within 2.3e-8 and
+#: the onset within 0.1 ms (order 3: 1.9e-6 and 0.3 ms); measured by
 #: ``benchmarks/bench_spinal.py --part delays``
 PADE_ORDER = 4
 

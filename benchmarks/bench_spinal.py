@@ -22,8 +22,10 @@ approximation's error against exact delays, and the equilibria's eigenvalues per
 - delays: a 1.5 N m, 50 ms extending elbow pulse on the arm holding the README's posture
   (descending 0.2): the agonist's (BS) reflex excitation, Padé order 1..8 in the ODE (CVODES
   rtol 1e-8) against the exact delays of the 1 ms fixed-step run (ring buffers); peak rise and
-  onset (5 % of the rise).  Order 0 row: the same ODE comparison for an arm without any
-  afferent pathway (the fixed-step discretisation error alone).
+  onset (5 % of the rise); and against the adaptive integrator's exact delays at rtol 1e-10
+  (peak, and onset on a 0.1 ms grid, the Padé run's too).  Order 0 row: the same ODE
+  comparison for an arm without any afferent pathway (the fixed-step discretisation error
+  alone).
 - stability: eigenvalues of the linearised closed loop at equilibria at the README's posture and
   the ladder's A, B, C, per preset: (1) descending drive 0.2 to every muscle, gamma 0.3, held
   by the external torque that balances it; (2) the least-effort open-loop posture
@@ -164,12 +166,23 @@ def bench_accuracy():
 def bench_delays():
     arm = VirtualArm("va6", smooth=20)
     t = np.round(np.arange(0, 0.2005, 0.001), 12)
-    print("order  states  peak rise exact  Padé   |err|     onset exact (ms)  Padé (ms)  |err| (ms)")
+    pulse = [(0.02, 0.05, -1.5)]
+    # the exact delays of the adaptive integrator at rtol 1e-10: a reference without the fixed
+    # step's sampling (onsets to the output grid's 0.1 ms)
+    fine = np.round(np.arange(0, 0.2 + 1e-9, 1e-4), 12)
+    closed = ClosedLoopArm(arm, "stretch_reflex", perturbation=True)
+    x, u = reflex.posture(closed, reflex.POSTURE, 0.2, 0.3, 0.3)
+    on = reflex.pulse_inputs(closed, u, np.array([pulse[0][0]]), pulse)[0]
+    ad = simulate(closed, 0.2, [(0.0, u), (0.02, on), (0.07, u)], x, t_grid=fine, rtol=1e-10, atol=1e-10)
+    ra_rise, ra_onset = ad["BS.u"].max() - ad["BS.u"][0], reflex.onset(fine, ad["BS.u"], 0.02)
+    print(f"adaptive exact delays (rtol 1e-10, 0.1 ms grid): peak rise {ra_rise:.5f}, onset {ra_onset * 1e3:.2f} ms")
+    print("order  states  peak rise exact  Padé   |err|  |err| vs adaptive   onset exact (ms)  Padé (ms)  |err| (ms)  "
+          "|err| vs adaptive (ms)")
     for order in (0, 1, 2, 3, 4, 6, 8):
         closed = ClosedLoopArm(arm, "open" if order == 0 else "stretch_reflex", perturbation=True,
                                delay_order=order or spinal.PADE_ORDER)
         x, u = reflex.posture(closed, reflex.POSTURE, 0.2, 0.3, 0.3)
-        U = reflex.pulse_inputs(closed, u, t, [(0.02, 0.05, -1.5)])
+        U = reflex.pulse_inputs(closed, u, t, pulse)
         ex = spinal_fixed.run(closed, 0.2, lambda tt: U[int(round(tt / 1e-3))], x)
         ye = dict(zip(ex["y_names"], ex["y"].T))
         ya = reflex.response(closed, t, reflex.integrate(closed, t, U, x), U)
@@ -179,9 +192,12 @@ def bench_delays():
             err = np.max(np.abs(ye[sig] - ya[sig]))
             print(f"  -    {closed.nx:5d}  no reflex: elbow angle, fixed step vs CVODES max |diff| {err:.2e} rad")
             continue
+        # the Padé run's onset on the fine grid too (CVODES, same ODE)
+        Uf = reflex.pulse_inputs(closed, u, fine, pulse)
+        of = reflex.onset(fine, reflex.response(closed, fine, reflex.integrate(closed, fine, Uf, x), Uf)[sig], 0.02)
         oe, oa = reflex.onset(t, ye[sig], 0.02), reflex.onset(t, ya[sig], 0.02)
-        print(f"{order:5d}  {closed.nx:5d}  {re:14.5f}  {ra:8.5f} {abs(ra - re):.1e}   {oe * 1e3:14.2f}  "
-              f"{oa * 1e3:9.2f}  {abs(oa - oe) * 1e3:9.3f}")
+        print(f"{order:5d}  {closed.nx:5d}  {re:14.5f}  {ra:8.5f} {abs(ra - re):.1e}  {abs(ra - ra_rise):13.1e}   "
+              f"{oe * 1e3:14.2f}  {oa * 1e3:9.2f}  {abs(oa - oe) * 1e3:9.3f}  {abs(of - ra_onset) * 1e3:18.2f}")
 
 
 def bench_stability():
