@@ -629,8 +629,10 @@ ROS_VECTOR int armocp_ros_chunk(ros_session *s, const double *x0, const double *
         /* a step shortened to end at an output time does not shrink the next proposal */
         s->h_next = (last && s->h_next > hn) ? s->h_next : hn;
         if (tb->dense && t_out[k] < t1) {  /* outputs inside this step: keep what interpolates them */
-          combine(NX, s->D1, 0, 1.0, K, tb->d1, tb->s);
-          combine(NX, s->D2, 0, 1.0, K, tb->d2, tb->s);
+          if (!ND) {  /* (with delayed inputs D1, D2 were formed for the history already) */
+            combine(NX, s->D1, 0, 1.0, K, tb->d1, tb->s);
+            combine(NX, s->D2, 0, 1.0, K, tb->d2, tb->s);
+          }
           { double *sw = s->xp; s->xp = x; x = sw; }
           s->step_kept = 1;
         } else if (t_out[k] == t1) {

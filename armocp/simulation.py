@@ -306,15 +306,13 @@ def simulate(arm, t_end: float, u=None, x0=None, *, dt: float = 0.005, t_grid=No
                 "integrator": INTEGRATORS[method], "Lce0": {m: arm.muscle[m].L0 for m in arm.muscles}}
     session, x_names = None, list(arm.x_names)
     if method == "rosenbrock":  # one compiled stepper per arm; this call's step sizes and statistics
+        from . import spinal_fixed
         from .rosenbrock import Session
 
-        if getattr(arm, "is_open", True):
-            session = Session(_rosenbrock_stepper(arm), rtol=rtol, atol=atol, max_steps=max_steps)
-        else:  # a closed spinal loop: its conduction delays exact, read from the run's history
-            from . import spinal_fixed
-
-            session = Session(_rosenbrock_stepper(arm), rtol=rtol,
-                              atol=atol * spinal_fixed.tolerance_scale(arm), max_steps=max_steps)
+        closed = not getattr(arm, "is_open", True)  # a closed spinal loop: its delays exact
+        scale = spinal_fixed.tolerance_scale(arm) if closed else 1.0
+        session = Session(_rosenbrock_stepper(arm), rtol=rtol, atol=atol * scale, max_steps=max_steps)
+        if closed:  # the delayed signals read from the run's own history, settled before t = 0
             session.start_history(spinal_fixed.initial_history(arm, x0, U[0]))
             x_names = spinal_fixed.exact_states(arm)
             settings["delays"] = "exact: read from the run's own history (method of steps), no delay lines"
