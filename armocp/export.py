@@ -631,19 +631,54 @@ def compiled_or_symbolic(functions, name: str, what: str, opt: str = "-O1") -> t
     return tuple(lib[fn.name()] for fn in functions), True
 
 
-def _cached(sources: dict, name: str, opt: str, exported) -> dict[str, ca.Function]:
-    lib = cached_c_library(sources, name, opt)
+def _cached(sources, name: str, opt: str, exported, key_text: str | None = None) -> dict[str, ca.Function]:
+    lib = cached_c_library(sources, name, opt, key_text=key_text)
     try:
         return {n: ca.external(n, str(lib)) for n in exported}
     except RuntimeError as exc:
         raise BuildError(f"cannot load the cached library {str(lib)!r}: {exc}; delete it to rebuild") from exc
 
 
-def cached_c_library(sources: dict, name: str, opt: str = CFLAGS[0]) -> Path:
+def compiled_or_symbolic_from(key_text: str, build, names, name: str, what: str,
+                              opt: str = "-O1") -> tuple[tuple, bool]:
+    """:func:`compiled_or_symbolic` for functions that are slow to build: the library is
+    keyed by ``key_text`` -- a text that determines the functions completely, e.g. the
+    serialised Function they are derived from and the source of the code that derives them --
+    instead of by their generated C, so that a cached library is loaded without building them.
+    ``build()`` returns the Functions named ``names`` (in that order); it is called only when
+    the library must be compiled, or when it cannot be (then its Functions are returned, run by
+    CasADi's virtual machine, with a RuntimeWarning).  Returns (functions, compiled)."""
+    built = []
+
+    def sources():
+        built[:] = build()
+        out = {}
+        for fn in built:
+            cg = ca.CodeGenerator(fn.name() + ".c")
+            cg.add(fn)
+            out[fn.name()] = cg.dump()
+        return out
+
+    try:
+        lib = _cached(sources, name, opt, list(names), key_text=key_text)
+    except BuildError as exc:
+        warnings.warn(f"{what} not compiled ({exc}); they run in CasADi's virtual machine, several times "
+                      "slower (compiled=False chooses that explicitly)", RuntimeWarning, stacklevel=3)
+        return tuple(built or build()), False
+    return tuple(lib[n] for n in names), True
+
+
+def cached_c_library(sources, name: str, opt: str = CFLAGS[0], *, key_text: str | None = None) -> Path:
     """C ``sources`` (file stem -> C text) compiled once per machine into the cache of
     :func:`cached_library` (same key, build and atomic rename); returns the library's path
-    (for ``ctypes``).  Raises :class:`~armocp.errors.BuildError` as :func:`cached_library` does."""
-    text = "\n".join(f"// {k}\n{v}" for k, v in sources.items())
+    (for ``ctypes``).  ``key_text``: the library is keyed by this text instead of the C
+    (see :func:`compiled_or_symbolic_from`), and ``sources`` may then be a callable that
+    returns them, called only when the library is built.  Raises
+    :class:`~armocp.errors.BuildError` as :func:`cached_library` does."""
+    if key_text is None:
+        text = "\n".join(f"// {k}\n{v}" for k, v in sources.items())
+    else:
+        text = "keyed by its inputs\n" + key_text
     flags = " ".join((opt, *FP_FLAGS))
     key = hashlib.sha256(f"armocp {__version__}\ncasadi {ca.__version__}\n{flags}\n{text}".encode()).hexdigest()[:16]
     directory = cache_dir()
@@ -671,7 +706,7 @@ def cached_c_library(sources: dict, name: str, opt: str = CFLAGS[0]) -> Path:
                              "to a writable directory") from exc
         try:
             c_files = []
-            for stem, src in sources.items():
+            for stem, src in (sources() if callable(sources) else sources).items():
                 c_files.append(tmp / (stem + ".c"))
                 c_files[-1].write_text(src)
             _compile(cc, c_files, tmp / lib.name, opt)

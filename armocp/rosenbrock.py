@@ -48,14 +48,17 @@ import ctypes
 import math
 import platform
 import re
+import sys
 import warnings
 import weakref
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from . import export, power_rewrite
 from .errors import BuildError, ParameterError, UnknownNameError
 from .export import SparseLU, cached_c_library
 from .power_rewrite import rewrite_powers
@@ -387,45 +390,81 @@ class Stepper:
         self.nx, self.nu = x.numel(), u.numel()
         self.ny = 0 if outputs is None else outputs.numel()
         self.methods = list(METHODS)
-        # real powers as exp(b log a) where a > 0 (armocp.power_rewrite): no pow() left in f or J
-        ode = rewrite_powers([x, u], [ode])[0]
-        fns, self.nnz_jac, self.nnz_lu = _functions(self.name, x, u, ode)
-        self.functions = fns  # the generated functions as CasADi Functions (fj, f, lu, solve, h)
-        if outputs is not None:
-            outputs = rewrite_powers([x, u], [outputs])[0]
-            fns["h"] = ca.Function(self.name + "_ros_h", [x, u], [outputs], ["x", "u"], ["y"], {"cse": True})
-        self.nd, self.delays = 0, np.zeros(0)
+        self.nd, self.delays, signals = 0, np.zeros(0), None
         if delayed is not None:  # (signals s(x, u), delays): u's last len(delays) entries are s(t - delay)
             signals, delays = delayed
             self.delays = np.ascontiguousarray(delays, float).ravel()
             self.nd = self.delays.size
             if signals.numel() != self.nd or self.nd > self.nu:
                 raise ParameterError(f"{signals.numel()} delayed signals and {self.nd} delays for {self.nu} inputs")
-            rates = ca.SX.sym("rates", self.nd)  # df/dt = (df/du_delayed) (d/dt u_delayed)
-            ft = ca.jtimes(ode, u[self.nu - self.nd:], rates)
-            fns["ft"] = ca.Function(self.name + "_ros_ft", [x, u, rates], [ft], ["x", "u", "rates"], ["ft"],
-                                    {"cse": True})
-            signals = rewrite_powers([x, u], [signals])[0]
-            fns["sig"] = ca.Function(self.name + "_ros_sig", [x, u], [signals], ["x", "u"], ["s"], {"cse": True})
-        sources = {}
-        for fn in fns.values():
-            cg = ca.CodeGenerator(fn.name() + ".c")
-            cg.add(fn)
-            sources[fn.name()] = inline_min_max(cg.dump())
+        self._symbolic = (x, u, ode, outputs, signals)
+        self._functions = None
+        # the generated C is determined by the model's expressions and by the code that derives
+        # and generates it: keyed by those, a cached library is loaded without deriving anything
+        # (the Jacobian, its symbolic LU and the code generation take about a second for the arm)
+        empty = ca.SX(0, 1)
+        model = ca.Function("model", [x, u], [ode, empty if outputs is None else outputs,
+                                              empty if signals is None else signals])
+        key_text = "\n".join([*(Path(m.__file__).read_text() for m in (sys.modules[__name__], power_rewrite,
+                                                                          export)),
+                              model.serialize()])
+
+        def sources():
+            out = {}
+            for fn in self.functions.values():
+                cg = ca.CodeGenerator(fn.name() + ".c")
+                cg.add(fn)
+                out[fn.name()] = inline_min_max(cg.dump())
+            return out
+
+        names = {k: f"{self.name}_ros_{k}" for k in ("fj", "f", "lu", "solve")}
+        if outputs is not None:
+            names["h"] = f"{self.name}_ros_h"
+        if signals is not None:
+            names.update(ft=f"{self.name}_ros_ft", sig=f"{self.name}_ros_sig")
+        self.library = cached_c_library(sources, self.name + "_rosenbrock", model_opt() if opt is None else opt,
+                                        key_text=key_text)
+        try:  # the sizes of J and of its factors, from the library's own sparsity patterns
+            self.nnz_jac = ca.external(names["fj"], str(self.library)).sparsity_out(1).nnz()
+            self.nnz_lu = ca.external(names["lu"], str(self.library)).numel_out(0)
+        except RuntimeError as exc:
+            raise BuildError(f"cannot load the cached library {str(self.library)!r}: {exc}; delete it to "
+                             "rebuild") from exc
         self._outputs = _driver()["outputs"]
-        self.library = cached_c_library(sources, self.name + "_rosenbrock", model_opt() if opt is None else opt)
         self._lib = ctypes.CDLL(str(self.library))  # kept: the addresses below live in it
 
         def address(symbol):
             return ctypes.cast(getattr(self._lib, symbol), ctypes.c_void_p).value
 
-        names = {k: fn.name() for k, fn in fns.items()}
         kinds, extra = ("fj", "f", "lu", "solve", "h"), ("ft", "sig")
         self._model = _Model(self.nx, self.nu, self.nnz_jac, self.nnz_lu, self.ny,
                              *(address(names[k]) if k in names else None for k in kinds),
                              *(address(names[k] + "_work") if k in names else None for k in kinds),
                              self.nd, *(address(names[k]) if k in names else None for k in extra),
                              *(address(names[k] + "_work") if k in names else None for k in extra))
+
+    @property
+    def functions(self) -> dict:
+        """The generated functions as CasADi Functions (fj, f, lu, solve, and h, ft, sig where
+        the model has them), derived from the model's expressions on first use (the compiled
+        library does not need them once it is cached)."""
+        if self._functions is None:
+            x, u, ode, outputs, signals = self._symbolic
+            # real powers as exp(b log a) where a > 0 (armocp.power_rewrite): no pow() left in f or J
+            ode = rewrite_powers([x, u], [ode])[0]
+            fns, nnz_jac, nnz_lu = _functions(self.name, x, u, ode)
+            if outputs is not None:
+                outputs = rewrite_powers([x, u], [outputs])[0]
+                fns["h"] = ca.Function(self.name + "_ros_h", [x, u], [outputs], ["x", "u"], ["y"], {"cse": True})
+            if signals is not None:
+                rates = ca.SX.sym("rates", self.nd)  # df/dt = (df/du_delayed) (d/dt u_delayed)
+                ft = ca.jtimes(ode, u[self.nu - self.nd:], rates)
+                fns["ft"] = ca.Function(self.name + "_ros_ft", [x, u, rates], [ft], ["x", "u", "rates"], ["ft"],
+                                        {"cse": True})
+                signals = rewrite_powers([x, u], [signals])[0]
+                fns["sig"] = ca.Function(self.name + "_ros_sig", [x, u], [signals], ["x", "u"], ["s"], {"cse": True})
+            self._functions = fns
+        return self._functions
 
     def outputs(self, X, U) -> np.ndarray:
         """The compiled outputs y(x, u) at each row of ``X`` (n x nx) with ``U`` (n x nu)."""

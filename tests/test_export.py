@@ -263,6 +263,44 @@ def test_compiled_or_symbolic_falls_back_with_a_warning(tmp_path, monkeypatch):
     assert float(ca.norm_inf(ext([3.0, 0.5]) - ca.DM([9.0, np.sin(0.5)]))) < 1e-15
 
 
+def test_a_library_keyed_by_its_inputs_is_loaded_without_building_its_functions(tmp_path, monkeypatch):
+    """compiled_or_symbolic_from: the first call builds the functions and compiles them; a
+    second call with the same key text loads the library without calling build (nor the
+    compiler); another key text builds a library of its own; with no compiler, build's
+    functions are returned, with the warning."""
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    calls = []
+
+    def build(power=2):
+        calls.append(power)
+        return [ca.Function("armocp_test_keyed", [x], [ca.vertcat(x[0] ** power, ca.sin(x[1]))])]
+
+    monkeypatch.setenv("ARMOCP_CACHE", str(tmp_path / "cache"))
+    (ext,), compiled = export.compiled_or_symbolic_from("square", build, ["armocp_test_keyed"], "armocp_test",
+                                                        "test functions")
+    assert compiled and calls == [2]
+    assert float(ca.norm_inf(ext([3.0, 0.5]) - ca.DM([9.0, np.sin(0.5)]))) < 1e-15
+    real_compile = export._compile
+    monkeypatch.setattr(export, "_compile", lambda *a, **k: pytest.fail("compiled again despite the cache"))
+    (again,), compiled = export.compiled_or_symbolic_from("square", build, ["armocp_test_keyed"], "armocp_test",
+                                                          "test functions")
+    assert compiled and calls == [2]
+    assert float(ca.norm_inf(again([3.0, 0.5]) - ca.DM([9.0, np.sin(0.5)]))) < 1e-15
+    monkeypatch.setattr(export, "_compile", real_compile)
+    (cube,), compiled = export.compiled_or_symbolic_from("cube", lambda: build(3), ["armocp_test_keyed"],
+                                                         "armocp_test", "test functions")
+    assert compiled and calls == [2, 3]
+    assert float(ca.norm_inf(cube([3.0, 0.5]) - ca.DM([27.0, np.sin(0.5)]))) < 1e-15
+    assert len(list((tmp_path / "cache").glob("armocp_test-*.so"))) == 2
+    monkeypatch.setenv("CC", "armocp-no-such-compiler")
+    with pytest.warns(RuntimeWarning, match=r"test functions not compiled.*armocp-no-such-compiler"):
+        (fn,), compiled = export.compiled_or_symbolic_from("fourth", lambda: build(4), ["armocp_test_keyed"],
+                                                           "armocp_test", "test functions")
+    assert not compiled and calls == [2, 3, 4] and not fn.has_free() and float(fn([2.0, 0.0])[0]) == 16.0
+
+
 def test_refuses_without_a_c_compiler(arm, tmp_path, monkeypatch):
     monkeypatch.setenv("CC", "armocp-no-such-compiler")
     with pytest.raises(BuildError, match=r"armocp-no-such-compiler.*apt-get install gcc"):

@@ -15,6 +15,8 @@ AD of the whole NLP (tested), at a fraction of its cost (measurements: ``docs/pe
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
@@ -160,27 +162,47 @@ def point_functions(ode, compiled: bool):
     point, and the triu Hessian blocks of lam . (-f/s) in (x, u); SX with common
     subexpressions eliminated, or compiled to C (``ode.key`` names the library; compiled
     once per machine, cached; several times faster than the virtual machine, see
-    ``docs/performance.md``).  Returns the pair and
-    whether it is compiled (no compiler: the virtual machine, with a warning).  Cached on
-    the ODE."""
+    ``docs/performance.md``).  The compiled library is keyed by what determines the
+    derivatives -- the ODE's serialised Function, its defect scales and this module's
+    source -- so a cached one is loaded without deriving them again (about 1.5 s for the
+    arm).  Returns the pair and whether it is compiled (no compiler: the virtual machine,
+    with a warning).  Cached on the ODE."""
     cache = ode.point_functions
     compiled = bool(compiled and ode.key is not None)
     if compiled not in cache:
-        if False not in cache:
-            nx, nu = ode.nx, ode.nu
-            x, u, lam = ca.SX.sym("x", nx), ca.SX.sym("alpha", nu), ca.SX.sym("lam", nx)
-            F = -ode.f(x, u) * ca.DM(1.0 / ode.defect_scale)
-            H = ca.hessian(ca.dot(lam, F), ca.vertcat(x, u))[0]
-            cache[False] = (
-                ca.Function("point_jacobian", [x, u], [ca.jacobian(F, x), ca.jacobian(F, u)], {"cse": True}),
-                ca.Function("point_hessian", [x, u, lam], [ca.triu(H[:nx, :nx]), H[:nx, nx:], ca.triu(H[nx:, nx:])],
-                            {"cse": True}))
         if compiled:
-            from ..export import compiled_or_symbolic
-            fns, compiled = compiled_or_symbolic(cache[False], ode.key, "collocation derivatives", COMPILE_OPT)
+            from ..export import compiled_or_symbolic, compiled_or_symbolic_from
+
+            def build():
+                if False not in cache:
+                    cache[False] = _symbolic_point_functions(ode)
+                return cache[False]
+
+            try:
+                serialised = ode.f.serialize()
+            except RuntimeError:    # e.g. a Function that calls back into Python: keyed by its C
+                serialised = None
+            if serialised is None:
+                fns, compiled = compiled_or_symbolic(build(), ode.key, "collocation derivatives", COMPILE_OPT)
+            else:
+                key_text = "\n".join((Path(__file__).read_text(), repr(ode.defect_scale.tolist()), serialised))
+                fns, compiled = compiled_or_symbolic_from(key_text, build, ("point_jacobian", "point_hessian"),
+                                                          ode.key, "collocation derivatives", COMPILE_OPT)
             if compiled:
                 cache[True] = fns
+        if not compiled and False not in cache:
+            cache[False] = _symbolic_point_functions(ode)
     return cache[compiled], compiled
+
+
+def _symbolic_point_functions(ode):
+    nx, nu = ode.nx, ode.nu
+    x, u, lam = ca.SX.sym("x", nx), ca.SX.sym("alpha", nu), ca.SX.sym("lam", nx)
+    F = -ode.f(x, u) * ca.DM(1.0 / ode.defect_scale)
+    H = ca.hessian(ca.dot(lam, F), ca.vertcat(x, u))[0]
+    return (ca.Function("point_jacobian", [x, u], [ca.jacobian(F, x), ca.jacobian(F, u)], {"cse": True}),
+            ca.Function("point_hessian", [x, u, lam], [ca.triu(H[:nx, :nx]), H[:nx, nx:], ca.triu(H[nx:, nx:])],
+                        {"cse": True}))
 
 
 def _constant_or(expr, syms):
