@@ -74,6 +74,7 @@ import numpy as np
 from .. import checks
 from ..errors import ParameterError, SolverError
 from ..stiffness import PLANE, static_model
+from .solvers import load_ipopt
 
 __all__ = ["solve_posture", "PostureSolution", "PostureProblem", "posture_ladder", "hold_check"]
 
@@ -262,6 +263,7 @@ class PostureProblem:
         p = ca.vertcat(ptar, hsym) if self.maximise else ca.vertcat(ptar, hsym, kf)
         opts = {"ipopt": dict(IPOPT_DEFAULTS, **(ipopt or {})), "print_time": False, "oracle_options": {"cse": True}}
         nlp = {"x": w, "p": p, "f": f, "g": g}
+        load_ipopt()
         self.solver = ca.nlpsol(f"posture_{target}", "ipopt", nlp, opts)
         self.compiled = False
         if compiled:

@@ -67,9 +67,14 @@ REFINE_MUMPS = {"mumps_mem_percent": 20}
 #: IPOPT options of :func:`refine`, per kind of guess: IPOPT's warm start (the point kept
 #: where it is, bound multipliers pushed to at least the value, a small barrier parameter);
 #: the values are those that took the fewest iterations for each kind of guess
-#: (measurements: docs/performance.md); and :data:`REFINE_MUMPS`.
+#: (measurements: docs/performance.md); and :data:`REFINE_MUMPS`.  From the re-simulated
+#: guess the adaptive barrier update is capped at mu = 1e-4 (``mu_max``): uncapped, its oracle
+#: raised the barrier parameter to ~10^-3.6 on some reaches and the iterates wandered there for
+#: dozens of iterations (the effort rising by a quarter and falling again) before the same
+#: optimum; capped, every refinement of the reaches and holds measured took fewer iterations,
+#: to the same or a lower optimum (docs/performance.md).
 REFINE_IPOPT = {
-    "resimulated": {"warm_start_init_point": "yes", "mu_init": 1e-3, "warm_start_bound_push": 1e-3,
+    "resimulated": {"warm_start_init_point": "yes", "mu_init": 1e-3, "mu_max": 1e-4, "warm_start_bound_push": 1e-3,
                     "warm_start_mult_bound_push": 1e-3, **REFINE_MUMPS},
     "interpolated": {"warm_start_init_point": "yes", "mu_init": 1e-2, "warm_start_bound_push": 1e-2,
                      "warm_start_mult_bound_push": 1e-2, **REFINE_MUMPS},

@@ -18,13 +18,15 @@ updates the barrier monotonically; the warm-start flags).
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
 import numpy as np
 
 from ..errors import ParameterError
 
 __all__ = ["SOLVERS", "FATROP_DEFAULTS", "IPOPT_TO_FATROP", "check_solver", "fatrop_options", "fatrop_structure", "status_text",
-           "solver_function"]
+           "solver_function", "load_ipopt", "BLAS_THREAD_TIMEOUT"]
 
 #: the NLP solvers a dynamic problem can be solved with
 SOLVERS = ("ipopt", "fatrop")
@@ -35,6 +37,34 @@ IPOPT_TO_FATROP = {"tol": "tolerance", "constr_viol_tol": "constr_viol_tol", "ma
                    "mu_init": "mu_init", "bound_push": "bound_push", "bound_frac": "bound_frac",
                    "acceptable_tol": "tol_acceptable", "acceptable_iter": "acceptable_iter",
                    "print_level": "print_level"}
+
+
+#: how long (log2 of CPU cycles) an idle OpenBLAS thread of MUMPS waits busily for work
+#: before it sleeps (``OPENBLAS_THREAD_TIMEOUT``, read when the library loads; OpenBLAS's
+#: own default, 28, is ~0.1 s): at once, so that between MUMPS's BLAS calls the second
+#: thread does not spin on a core -- on the reach at 50 intervals it halves the CPU time at the
+#: same wall time (docs/performance.md).  A value in the environment is kept.
+BLAS_THREAD_TIMEOUT = "4"
+
+
+def load_ipopt() -> None:
+    """Load CasADi's IPOPT plugin (and with it MUMPS and its OpenBLAS) with
+    :data:`BLAS_THREAD_TIMEOUT`, unless OpenBLAS's timeout is set in the environment; the
+    environment is left as it was.  Called before every IPOPT solver is created (a no-op once
+    the plugin is loaded)."""
+    if _LOADED:
+        return
+    saved = os.environ.get("OPENBLAS_THREAD_TIMEOUT")
+    os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", BLAS_THREAD_TIMEOUT)
+    try:
+        ca.load_nlpsol("ipopt")
+    finally:
+        if saved is None:
+            del os.environ["OPENBLAS_THREAD_TIMEOUT"]
+    _LOADED.append(True)
+
+
+_LOADED: list = []
 
 
 def check_solver(name) -> str:
@@ -97,6 +127,7 @@ def solver_function(solver: str, nlp: dict, *, jac_g, hess_lag, ipopt: dict, fat
     ``hess_lag`` and its options ``ipopt``; or FATROP with the stage sizes ``structure``
     (:func:`fatrop_structure`) and :func:`fatrop_options`."""
     if solver == "ipopt":
+        load_ipopt()
         return ca.nlpsol("collocation", "ipopt", nlp,
                          {"ipopt": ipopt, "print_time": False, "jac_g": jac_g, "hess_lag": hess_lag})
     return ca.nlpsol("collocation", "fatrop", nlp,

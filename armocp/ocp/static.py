@@ -34,6 +34,7 @@ from ..stiffness import static_model, static_state
 from .arm_problem import needs_spindles
 from .goals import AtRest, Goal, MinimumTime, Periodic, Settled, evaluate_goals
 from .ode import GAMMA_FIXED, LCE_BOUNDS, arm_ode
+from .solvers import load_ipopt
 from .transcription import Points, SUCCESS_TOL
 
 __all__ = ["StaticProblem", "StaticSolution"]
@@ -180,6 +181,7 @@ class StaticProblem:
         g = ca.vertcat(*rows)
         f = sum(costs) if costs else ca.SX(0)
         self.lbw, self.ubw, self.lbg, self.ubg = lbw, ubw, np.concatenate(lbg), np.concatenate(ubg)
+        load_ipopt()
         self.solver = ca.nlpsol("static", "ipopt", {"x": w, "f": f, "g": g},
                                 {"ipopt": ipopt, "print_time": False, "oracle_options": {"cse": True}})
         self._g = ca.Function("g", [w], [g])
