@@ -119,3 +119,23 @@ def test_fatrop_solves_the_arms_hold_to_ipopts_optimum():
     assert abs(fa.objective - ip.objective) <= 1e-6 * abs(ip.objective), (fa.objective, ip.objective)
     for s in (ip, fa):
         assert s.hand_error().max() < 1e-3
+
+
+def test_loading_ipopt_leaves_the_environment_as_it_was():
+    """load_ipopt sets OpenBLAS's idle-thread timeout only for the plugin's loading (a fresh
+    process: the library reads it when it loads) and keeps a value the user set."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, casadi as ca\n"
+            "from armocp.ocp import solvers\n"
+            "solvers.load_ipopt()\n"
+            "maps = open('/proc/self/maps').read()\n"
+            "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'), 'openblas' in maps, ca.has_nlpsol('ipopt'))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_THREAD_TIMEOUT"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.split() == ["None", "True", "True"]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=dict(env, OPENBLAS_THREAD_TIMEOUT="12"), check=True)
+    assert out.stdout.split() == ["12", "True", "True"]

@@ -42,9 +42,10 @@ IPOPT_TO_FATROP = {"tol": "tolerance", "constr_viol_tol": "constr_viol_tol", "ma
 #: how long (log2 of CPU cycles) an idle OpenBLAS thread of MUMPS waits busily for work
 #: before it sleeps (``OPENBLAS_THREAD_TIMEOUT``, read when the library loads; OpenBLAS's
 #: own default, 28, is ~0.1 s): at once, so that between MUMPS's BLAS calls the second
-#: thread does not spin on a core -- on the reach at 50 intervals it halves the CPU time at the
+#: thread does not spin on a core -- on the reach at 50 intervals ~40 % less CPU time at the
 #: same wall time (docs/performance.md).  A value in the environment is kept.
 BLAS_THREAD_TIMEOUT = "4"
+_LOADED: list = []      # [True] once the plugin is loaded
 
 
 def load_ipopt() -> None:
@@ -62,9 +63,6 @@ def load_ipopt() -> None:
         if saved is None:
             del os.environ["OPENBLAS_THREAD_TIMEOUT"]
     _LOADED.append(True)
-
-
-_LOADED: list = []
 
 
 def check_solver(name) -> str:
