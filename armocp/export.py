@@ -608,12 +608,22 @@ def cached_library(functions, name: str, opt: str = CFLAGS[0]) -> dict[str, ca.F
     :class:`~armocp.errors.BuildError` without a C compiler, with an unwritable cache or when
     the compiler fails."""
     functions = list(functions)
-    sources = {}
+    return _cached(_sources(functions), name, opt, [fn.name() for fn in functions])
+
+
+def _sources(functions) -> dict[str, str]:
+    """The generated C of each Function, by its name (a file of its own)."""
+    out = {}
     for fn in functions:
         cg = ca.CodeGenerator(fn.name() + ".c")
         cg.add(fn)
-        sources[fn.name()] = cg.dump()
-    return _cached(sources, name, opt, [fn.name() for fn in functions])
+        out[fn.name()] = cg.dump()
+    return out
+
+
+def _warn_not_compiled(what: str, exc: BuildError) -> None:
+    warnings.warn(f"{what} not compiled ({exc}); they run in CasADi's virtual machine, several times "
+                  "slower (compiled=False chooses that explicitly)", RuntimeWarning, stacklevel=4)
 
 
 def compiled_or_symbolic(functions, name: str, what: str, opt: str = "-O1") -> tuple[tuple, bool]:
@@ -625,8 +635,7 @@ def compiled_or_symbolic(functions, name: str, what: str, opt: str = "-O1") -> t
     try:
         lib = cached_library(functions, name, opt)
     except BuildError as exc:
-        warnings.warn(f"{what} not compiled ({exc}); they run in CasADi's virtual machine, several times "
-                      "slower (compiled=False chooses that explicitly)", RuntimeWarning, stacklevel=3)
+        _warn_not_compiled(what, exc)
         return functions, False
     return tuple(lib[fn.name()] for fn in functions), True
 
@@ -652,18 +661,12 @@ def compiled_or_symbolic_from(key_text: str, build, names, name: str, what: str,
 
     def sources():
         built[:] = build()
-        out = {}
-        for fn in built:
-            cg = ca.CodeGenerator(fn.name() + ".c")
-            cg.add(fn)
-            out[fn.name()] = cg.dump()
-        return out
+        return _sources(built)
 
     try:
         lib = _cached(sources, name, opt, list(names), key_text=key_text)
     except BuildError as exc:
-        warnings.warn(f"{what} not compiled ({exc}); they run in CasADi's virtual machine, several times "
-                      "slower (compiled=False chooses that explicitly)", RuntimeWarning, stacklevel=3)
+        _warn_not_compiled(what, exc)
         return tuple(built or build()), False
     return tuple(lib[n] for n in names), True
 
