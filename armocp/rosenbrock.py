@@ -452,7 +452,7 @@ class Stepper:
             x, u, ode, outputs, signals = self._symbolic
             # real powers as exp(b log a) where a > 0 (armocp.power_rewrite): no pow() left in f or J
             ode = rewrite_powers([x, u], [ode])[0]
-            fns, nnz_jac, nnz_lu = _functions(self.name, x, u, ode)
+            fns = _functions(self.name, x, u, ode)[0]   # (its sizes are read from the library)
             if outputs is not None:
                 outputs = rewrite_powers([x, u], [outputs])[0]
                 fns["h"] = ca.Function(self.name + "_ros_h", [x, u], [outputs], ["x", "u"], ["y"], {"cse": True})

@@ -74,6 +74,31 @@ def test_tighter_tolerance_gives_a_smaller_error(small):
     assert errs[2] < 1e-6
 
 
+def test_a_cached_model_library_is_loaded_with_the_sizes_of_its_functions(tmp_path, monkeypatch):
+    """A Stepper whose library is cached (keyed by the model's expressions) loads it without
+    compiling, reads the sizes of J and of its factors from it -- those of the Jacobian and LU
+    derived symbolically -- and integrates as the freshly built one does; another model gets a
+    library of its own."""
+    monkeypatch.setenv("ARMOCP_CACHE", str(tmp_path / "cache"))
+    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 1)
+    f = ca.vertcat(x[1], -u[0] ** 2 * x[0] - 0.1 * x[1], -10 * (x[2] - x[0] ** 2))
+    t = np.linspace(0.0, 1.0, 11)
+    built = rosenbrock.Stepper("armocp_test_keyed", x, u, f)
+    first = built.integrate([1.0, 0.0, 0.0], [4.0], t, rtol=1e-8, atol=1e-8)
+    real_compile = export._compile
+    monkeypatch.setattr(export, "_compile", lambda *a, **k: pytest.fail("compiled again despite the cache"))
+    cached = rosenbrock.Stepper("armocp_test_keyed", x, u, f)
+    assert cached.library == built.library
+    # J = [[0, 1, 0], [-u^2, -0.1, 0], [20 x0, 0, -10]]: five entries
+    assert cached.nnz_jac == cached.functions["fj"].sparsity_out(1).nnz() == 5
+    assert cached.nnz_lu == cached.functions["lu"].numel_out(0)
+    again = cached.integrate([1.0, 0.0, 0.0], [4.0], t, rtol=1e-8, atol=1e-8)
+    assert again.ok and np.array_equal(again.x, first.x)
+    monkeypatch.setattr(export, "_compile", real_compile)
+    other = rosenbrock.Stepper("armocp_test_keyed", x, u, f * 2)
+    assert other.library != built.library
+
+
 def test_compiled_outputs_equal_the_expression(small):
     rng = np.random.default_rng(3)
     X, U = rng.normal(size=(7, 2)), rng.uniform(1, 3, size=(7, 1))
