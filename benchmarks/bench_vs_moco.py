@@ -2,6 +2,7 @@
 
     python benchmarks/bench_vs_moco.py [--meshes 25,50,100] [--tasks hold,reach]
                                        [--solvers ipopt,fatrop] [--no-moco] [--moco-tol 1e-8]
+                                       [--one-thread]
 
 Tasks (va6, the arm supported in the horizontal plane):
 
@@ -37,7 +38,11 @@ Printed per task and mesh: iterations (all stages for armocp), the solver's wall
 process CPU time (armocp: the whole recipe, NLP builds and simulated guesses included; Moco:
 ``study.solve()`` in its process) and the ratios Moco / armocp, with ``os.getloadavg()``.  On
 a loaded machine read the CPU times and iterations (wall times are inflated by the other jobs;
-CPU time also changes when the linear algebra's threads share the cores).
+CPU time also changes when the linear algebra's threads share the cores).  By default each
+solver uses the threads it would use for a user (Moco evaluates its model in parallel threads,
+both solvers' MUMPS runs on OpenBLAS's threads); with ``--one-thread`` both run on one thread
+(Moco's ``parallel`` 0, ``OPENBLAS_NUM_THREADS=1`` for armocp's and the worker's MUMPS), the
+comparison on the same resources.
 """
 
 from __future__ import annotations
@@ -73,7 +78,7 @@ def opensim_available() -> str | None:
     return None if out.returncode == 0 else (out.stderr.strip().splitlines() or ["import failed"])[-1]
 
 
-def moco(model, task, N, start, end, tol):
+def moco(model, task, N, start, end, tol, parallel=None):
     """Solve one task in Moco in a separate process; returns the worker's result dict."""
     q0 = np.asarray(start.q, float) + (np.radians(DQ_DEG) if task == "hold" else 0.0)
     qf = np.asarray(start.q if task == "hold" else end.q, float)
@@ -82,6 +87,8 @@ def moco(model, task, N, start, end, tol):
            "q0": dict(zip(arm.joints, q0.tolist())), "qf": dict(zip(arm.joints, qf.tolist())),
            "activation0": dict(zip(arm.muscles, np.clip(start.alpha, 0, 1).tolist())),
            "reference": dict(zip(arm.muscles, np.clip(start.alpha, 0, 1).tolist()))}
+    if parallel is not None:
+        req["parallel"] = parallel
     with tempfile.TemporaryDirectory() as tmp:
         rq, rs = Path(tmp) / "request.json", Path(tmp) / "result.json"
         rq.write_text(json.dumps(req))
@@ -116,7 +123,14 @@ def main():
     ap.add_argument("--solvers", default="ipopt", help="armocp's NLP solvers, e.g. ipopt,fatrop")
     ap.add_argument("--no-moco", action="store_true")
     ap.add_argument("--moco-tol", type=float, default=1e-8)
+    ap.add_argument("--one-thread", action="store_true",
+                    help="both solvers on one thread (Moco's parallel 0, OPENBLAS_NUM_THREADS=1 for both MUMPS)")
     args = ap.parse_args()
+    if args.one_thread:
+        # read by OpenBLAS when IPOPT's plugin loads (armocp's at its first solve below, the
+        # worker's in its own process, which inherits the environment)
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+        print("one thread each: Moco parallel 0, OPENBLAS_NUM_THREADS=1")
     print(f"{load()} at the start; {os.cpu_count()} cores")
     arm = VirtualArm("va6", smooth=collocation.SHARPNESS)
     start = ocp.solve_posture(arm, np.radians(START_DEG), stiffness=2.0)
@@ -128,7 +142,7 @@ def main():
         print(f"Moco skipped: {why}")
     for N in [int(v) for v in args.meshes.split(",")]:
         for task in args.tasks.split(","):
-            mo = None if why else moco(model, task, N, start, end, args.moco_tol)
+            mo = None if why else moco(model, task, N, start, end, args.moco_tol, 0 if args.one_thread else None)
             if mo is not None:
                 if "error" in mo:
                     print(f"{task} N={N} Moco failed: {mo['error']}")

@@ -89,6 +89,8 @@ def solve(req):
     solver.set_optim_constraint_tolerance(float(req.get("tol", 1e-8)))
     solver.set_optim_max_iterations(int(req.get("max_iter", 1000)))
     solver.set_verbosity(0)
+    if "parallel" in req:     # 0: the model evaluated in one thread
+        solver.set_parallel(int(req["parallel"]))
     c0, t0 = time.process_time(), time.perf_counter()
     solution = study.solve()
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
