@@ -10,8 +10,8 @@ finer mesh, a warm start (:func:`refine`): the slow search for the burst-coast-b
 of the least-effort reach runs on the small NLP, whose iterations are much cheaper.  The reach's
 first solve uses IPOPT's monotone barrier update and keeps the guess in place
 (:data:`REACH_FIRST_IPOPT`), the hold and the refinements the adaptive update
-(:data:`~armocp.ocp.transcription.IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`), capped on the
-refinement from the coarse mesh (:data:`COARSE_REFINE_IPOPT`).  On fine meshes
+(:data:`~armocp.ocp.transcription.IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`), capped on
+every refinement (:data:`STAGED_REFINE_IPOPT`).  On fine meshes
 the reach gets one pass of mesh refinement by local error (:func:`refine_mesh`,
 :mod:`armocp.ocp.mesh`) when the plan re-simulates more than 1 mm off: the intervals with the
 largest local errors (in the reaches, where a muscle's activation filter switches from rise
@@ -45,7 +45,7 @@ from .transcription import IPOPT_DEFAULTS
 
 __all__ = ["Collocation", "OCPSolution", "hold_problem", "reach_problem", "refine", "refine_mesh", "stage_meshes",
            "SHARPNESS", "MESH_TOL", "MESH_MAX_SPLITS", "MESH_PARTS", "MESH_PASS_FROM", "MESH_HAND_TOL",
-           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "COARSE_REFINE_IPOPT", "REFINE_MUMPS", "REFINE_RATIO",
+           "REACH_FIRST_IPOPT", "REACH_RETRY_IPOPT", "REFINE_IPOPT", "STAGED_REFINE_IPOPT", "REFINE_MUMPS", "REFINE_RATIO",
            "STATE_BOUNDS", "IPOPT_DEFAULTS", "solve_staged"]
 
 #: sharpness of the smoothed switches the collocation problems are posed with (see above)
@@ -281,15 +281,15 @@ def stage_meshes(coarse, N) -> list:
     return meshes
 
 
-#: IPOPT options added to the refinement that follows the coarse solve of :func:`hold_problem`
-#: and :func:`reach_problem`: the adaptive barrier update capped at mu = 1e-4 (``mu_max``).
-#: From the coarse plan re-simulated, the uncapped oracle raised the barrier parameter to
-#: ~10^-3.6 on some reaches and the iterates wandered there for dozens of iterations (the
-#: effort rising by a quarter and falling again) before the optimum; capped, the refinements
-#: from the coarse mesh of the seven reaches and the hold measured took fewer iterations, to the
-#: same or a lower optimum.  Not on later refinements (from a fine plan): there the cap could
-#: hold the iterates in a higher local optimum (measurements: docs/performance.md).
-COARSE_REFINE_IPOPT = {"mu_max": 1e-4}
+#: IPOPT options added to every refinement of :func:`hold_problem` and :func:`reach_problem`:
+#: the adaptive barrier update capped at mu = 1e-4 (``mu_max``).  From a plan re-simulated
+#: on the finer mesh, the iterates start near the fine optimum; the uncapped oracle raised the
+#: barrier parameter to ~10^-3.6 on some reaches and the iterates wandered there for dozens of
+#: iterations (the effort rising by a quarter and falling again) before the optimum.  Capped,
+#: most refinements of the reaches and holds measured took fewer iterations (the 50 -> 100
+#: refinements of seven reaches 295 against 381), mostly to the same optimum (measurements:
+#: docs/performance.md).
+STAGED_REFINE_IPOPT = {"mu_max": 1e-4}
 #: retry policy of :func:`reach_problem`'s first solve: if it has not succeeded within
 #: :data:`REACH_FIRST_MAX_ITER` iterations it is repeated from the same guess with these
 #: options added (a larger initial barrier parameter): the large reach from the compliant
@@ -311,8 +311,8 @@ def solve_staged(make, params, N, *, coarse=10, guess=None, first_ipopt=None, re
     solve's initial guess.  ``first_ipopt``: options of the first solve; ``retry_ipopt``:
     if given, a first solve that fails within :data:`REACH_FIRST_MAX_ITER` iterations is
     repeated with these options added (the failed attempt stays in ``stages``);
-    ``refine_ipopt``: options of the refinement that follows the first solve (e.g.
-    :data:`COARSE_REFINE_IPOPT`), over :data:`REFINE_IPOPT`; ``ipopt``: the user's options,
+    ``refine_ipopt``: options of every refinement (e.g. :data:`STAGED_REFINE_IPOPT`), over
+    :data:`REFINE_IPOPT`; ``ipopt``: the user's options,
     over all of them, on every mesh.  ``progress(stage)``: called after
     each solve with its stage dict.  Returns (problem, solution)."""
     first, *finer = stage_meshes(coarse, N)
@@ -339,10 +339,10 @@ def solve_staged(make, params, N, *, coarse=10, guess=None, first_ipopt=None, re
     sol.stages = failed + sol.stages
     if progress:
         progress(sol.stages[-1])
-    for k, n in enumerate(finer):
+    for n in finer:
         # a safe point (armocp.interrupts): Ctrl-C or SIGTERM stops here, between the stages
         interrupts.checkpoint(f"after the {sol.stages[-1]['N']}-interval stage")
-        c, sol = refine(sol, n, ipopt={**((refine_ipopt or {}) if k == 0 else {}), **user})
+        c, sol = refine(sol, n, ipopt={**(refine_ipopt or {}), **user})
         if progress:
             progress(sol.stages[-1])
     return c, sol
@@ -391,7 +391,7 @@ def hold_problem(sol: PostureSolution, T: float = 0.5, N: int = 50, dq=(0.035, -
         return c.guess_simulated(x0, alpha) if guess == "simulated" else c.guess_constant(c.reduce(sol.state()), alpha)
 
     return solve_staged(_collocation_maker(arm, T, objective, kw), params, N, coarse=coarse, guess=start,
-                        refine_ipopt=COARSE_REFINE_IPOPT, ipopt=kw.get("ipopt"))
+                        refine_ipopt=STAGED_REFINE_IPOPT, ipopt=kw.get("ipopt"))
 
 
 def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, N: int = 50, *,
@@ -439,7 +439,7 @@ def reach_problem(start: PostureSolution, end: PostureSolution, T: float = 0.8, 
     params = np.concatenate([x0, end.q, np.zeros(arm.nq), np.zeros(len(arm.muscles)) if ref is None else ref])
     c, sol = solve_staged(_collocation_maker(arm, T, objective, kw), params, N, coarse=coarse,
                           guess=lambda c: c.guess_simulated(x0, end.alpha), first_ipopt=REACH_FIRST_IPOPT,
-                          retry_ipopt=REACH_RETRY_IPOPT, refine_ipopt=COARSE_REFINE_IPOPT, ipopt=kw.get("ipopt"))
+                          retry_ipopt=REACH_RETRY_IPOPT, refine_ipopt=STAGED_REFINE_IPOPT, ipopt=kw.get("ipopt"))
     if mesh_pass or mesh_pass is None and N >= MESH_PASS_FROM and sol.hand_error().max() > MESH_HAND_TOL:
         interrupts.checkpoint(f"after the {sol.stages[-1]['N']}-interval stage")
         c, sol = refine_mesh(sol, ipopt=kw.get("ipopt"))
