@@ -11,7 +11,7 @@ of the least-effort reach runs on the small NLP, whose iterations are much cheap
 first solve uses IPOPT's monotone barrier update and keeps the guess in place
 (:data:`REACH_FIRST_IPOPT`), the hold and the refinements the adaptive update
 (:data:`~armocp.ocp.transcription.IPOPT_DEFAULTS`, :data:`REFINE_IPOPT`), capped on
-every refinement (:data:`STAGED_REFINE_IPOPT`).  On fine meshes
+every staged refinement (:data:`STAGED_REFINE_IPOPT`).  On fine meshes
 the reach gets one pass of mesh refinement by local error (:func:`refine_mesh`,
 :mod:`armocp.ocp.mesh`) when the plan re-simulates more than 1 mm off: the intervals with the
 largest local errors (in the reaches, where a muscle's activation filter switches from rise
@@ -281,8 +281,9 @@ def stage_meshes(coarse, N) -> list:
     return meshes
 
 
-#: IPOPT options added to every refinement of :func:`hold_problem` and :func:`reach_problem`:
-#: the adaptive barrier update capped at mu = 1e-4 (``mu_max``).  From a plan re-simulated
+#: IPOPT options added to every staged refinement of :func:`hold_problem` and
+#: :func:`reach_problem` (10 -> 50 -> 100; not the reach's local-error mesh pass, which solves
+#: with :data:`REFINE_IPOPT`): the adaptive barrier update capped at mu = 1e-4 (``mu_max``).  From a plan re-simulated
 #: on the finer mesh, the iterates start near the fine optimum; the uncapped oracle raised the
 #: barrier parameter to ~10^-3.6 on some reaches and the iterates wandered there for dozens of
 #: iterations (the effort rising by a quarter and falling again) before the optimum.  Capped,
@@ -312,9 +313,9 @@ def solve_staged(make, params, N, *, coarse=10, guess=None, first_ipopt=None, re
     if given, a first solve that fails within :data:`REACH_FIRST_MAX_ITER` iterations is
     repeated with these options added (the failed attempt stays in ``stages``);
     ``refine_ipopt``: options of every refinement (e.g. :data:`STAGED_REFINE_IPOPT`), over
-    :data:`REFINE_IPOPT`; ``ipopt``: the user's options,
-    over all of them, on every mesh.  ``progress(stage)``: called after
-    each solve with its stage dict.  Returns (problem, solution)."""
+    :data:`REFINE_IPOPT`; ``ipopt``: the user's options, over all of them, on every mesh.
+    ``progress(stage)``: called after each solve with its stage dict.  Returns (problem,
+    solution)."""
     first, *finer = stage_meshes(coarse, N)
     user = dict(ipopt or {})
     first_opts = dict(first_ipopt or {})
